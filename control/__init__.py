@@ -1,0 +1,1 @@
+"""Control: the extremum seeking law, objective, safety envelope, arm interface, CMA-ES."""

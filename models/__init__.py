@@ -1,0 +1,1 @@
+"""Models of the physical world: the object catalogue, the MuJoCo scene, simulated devices."""

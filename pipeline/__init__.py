@@ -1,0 +1,1 @@
+"""Orchestration and the command-line tools: the pipeline, benchmarks, replay, experiments."""

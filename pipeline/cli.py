@@ -1,0 +1,60 @@
+"""What every ``estac-*`` entry point shares: logging set-up and one-line error reporting.
+
+Library code raises; entry points catch. A user never sees a traceback for bad input or a
+missing device: they get ``estac-<tool>: error: <message>`` on stderr and exit code 2
+(``--debug`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+log = logging.getLogger(__name__)
+
+EXIT_USER_ERROR = 2
+
+# Exceptions that mean "bad input or a device problem", reported in one line. Anything else
+# is a bug in estac and keeps its traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    ValueError,
+    LookupError,
+    OSError,
+    RuntimeError,
+    TimeoutError,
+)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags every tool understands."""
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress at INFO")
+    parser.add_argument("--debug", action="store_true", help="log at DEBUG, show tracebacks")
+
+
+def configure_logging(args: argparse.Namespace) -> None:
+    level = logging.DEBUG if args.debug else logging.INFO if args.verbose else logging.WARNING
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+
+
+def run_tool(
+    prog: str,
+    parser: argparse.ArgumentParser,
+    body: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse ``argv``, run ``body(args)`` and turn user errors into one line and exit code 2."""
+    args = parser.parse_args(argv)
+    configure_logging(args)
+    try:
+        return body(args)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except USER_ERRORS as exc:
+        if args.debug:
+            raise
+        message = str(exc) or type(exc).__name__
+        print(f"{prog}: error: {message}", file=sys.stderr)
+        return EXIT_USER_ERROR

@@ -1,0 +1,1 @@
+"""Tactile sensing: GelSight Mini frames -> homography tracker -> strain in pixels."""
