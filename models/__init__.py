@@ -1,1 +1,7 @@
 """Models of the physical world: the object catalogue, the MuJoCo scene, simulated devices."""
+
+import os
+
+# MuJoCo picks its GL backend when first imported: render headless (EGL) unless the user
+# chose otherwise (e.g. MUJOCO_GL=glfw for an on-screen viewer).
+os.environ.setdefault("MUJOCO_GL", "egl")
