@@ -5,15 +5,40 @@ target's base at z = 0, the held part inserted along -z). Both meshes are given 
 assembled pose. ``T_target_opening`` places the opening frame in that frame: origin at the
 centre of the opening's mouth, +z pointing out of the hole (so insertion moves along -z of
 the opening frame), x and y in the face plane.
+
+The held part's tip is its leading point on the insertion axis (for a plug its end face, for
+the "inverse" assemblies 00340 and 00296, whose held part carries the bore, the bore's rim).
+``depth_m`` is how far the tip travels from the mouth to the assembled pose, so the tip frame in
+the assembled pose is the opening frame moved by ``depth_m`` along its -z (``T_target_tip``).
+For an inverse assembly the mouth is the top of the post the bore slides over.
+
+Ids: the paper's five AutoMate assemblies (``PAPER_IDS``), every other AutoMate id whose meshes
+are found (``find_assets_dir``), and the locks ``L1``-``L4``. Without the AutoMate meshes the
+paper ids are parametric stand-ins built from the published dimensions; their ``name`` and
+``geometry_source`` say so.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
+import yaml
 from numpy.typing import NDArray
+
+from models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET, user_cache_dir
+
+log = logging.getLogger(__name__)
+
+PAPER_IDS = ("00015", "00320", "00340", "00346", "00296")
+LOCK_IDS = ("L1", "L2", "L3", "L4")
+PAPER_CHAMFER_MM = 0.707  # the paper's chamfer on the contacting edges ("Ours")
+STAND_IN = "stand-in"  # marker in geometry_source and name of parametric stand-ins
+ASSETS_ENV = "ESTAC_ASSETS"
 
 
 @dataclass(frozen=True)
@@ -24,6 +49,79 @@ class Symmetry:
     """
 
     order: int = 1
+
+    def __post_init__(self) -> None:
+        if self.order < 0:
+            raise ValueError(f"Symmetry.order must be >= 0 (0 = continuous), got {self.order}")
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """Where the two gel pads hold the held part, in the assembled frame.
+
+    ``T_held_pad``: origin midway between the two pad surfaces; z = the pad normal, pointing from
+    the sensing (lit) pad into the part; y up the part, away from the tip; x completes the frame.
+    The sensing pad touches the flat face at ``sensing_contact_m``; the other pad (off, a soft
+    barrier) the opposite face, ``grip_width_m`` away. ``half_size_m``: the gel patch's half
+    extents along the pad's x and y.
+    """
+
+    T_held_pad: NDArray  # (4, 4)
+    grip_width_m: float  # distance between the two pad surfaces (the head's thickness)
+    half_size_m: tuple[float, float] = (0.009, 0.0075)  # GelSight Mini gel patch, x and y
+
+    def __post_init__(self) -> None:
+        if np.shape(self.T_held_pad) != (4, 4):
+            raise ValueError(f"Grasp.T_held_pad must be (4, 4), got {np.shape(self.T_held_pad)}")
+        if not self.grip_width_m > 0:
+            raise ValueError(f"Grasp.grip_width_m must be > 0, got {self.grip_width_m}")
+        if min(self.half_size_m) <= 0:
+            raise ValueError(f"Grasp.half_size_m must be > 0, got {self.half_size_m}")
+
+    @property
+    def normal(self) -> NDArray:
+        """Unit pad normal (from the sensing pad into the part), assembled frame."""
+        return np.asarray(self.T_held_pad)[:3, 2]
+
+    @property
+    def sensing_contact_m(self) -> NDArray:
+        """Centre of the flat face that the sensing pad sees, assembled frame."""
+        T = np.asarray(self.T_held_pad)
+        return T[:3, 3] - 0.5 * self.grip_width_m * T[:3, 2]
+
+
+@dataclass(frozen=True)
+class SpringPin:
+    """A spring-loaded pin of a lock (a slide joint in the scene), assembled frame, no key in.
+
+    The pin is a capsule of ``radius_m`` and total ``length_m`` whose key-side end point is
+    ``tip_m`` at rest; the key pushes it along the unit ``axis`` (away from the keyway) by at
+    most ``travel_m`` against a spring of ``stiffness_n_per_m`` preloaded with ``preload_n``.
+    ``lift_assembled_m``: how far the fully inserted key's bitting holds it lifted.
+    """
+
+    tip_m: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    travel_m: float
+    stiffness_n_per_m: float
+    radius_m: float
+    length_m: float
+    preload_n: float = 0.5
+    lift_assembled_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not np.isclose(np.linalg.norm(self.axis), 1.0):
+            raise ValueError(f"SpringPin.axis must be a unit vector, got {self.axis}")
+        for name in ("travel_m", "stiffness_n_per_m", "radius_m", "length_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SpringPin.{name} must be > 0, got {getattr(self, name)}")
+        if self.length_m < 2 * self.radius_m:
+            raise ValueError("SpringPin.length_m must be >= 2 * radius_m (a capsule)")
+        if not 0 <= self.lift_assembled_m <= self.travel_m:
+            raise ValueError(
+                f"SpringPin.lift_assembled_m must be in [0, travel_m={self.travel_m}], "
+                f"got {self.lift_assembled_m}"
+            )
 
 
 @dataclass(frozen=True)
@@ -38,3 +136,164 @@ class InsertionObject:
     chamfer_mm: float = 0.0
     symmetry: Symmetry = field(default_factory=Symmetry)
     kind: str = "automate"  # "automate", "lock", "user", "parametric"
+    grasp: Grasp | None = None  # where the pads hold the held part
+    inverse: bool = False  # the held part carries the bore and slides over a post
+    spring_pins: tuple[SpringPin, ...] = ()  # moving parts of the target (locks)
+    # Convex collision pieces built by construction (parametric objects, locks), assembled
+    # frame; empty: models.collision decomposes the meshes.
+    held_pieces: tuple[trimesh.Trimesh, ...] = ()
+    target_pieces: tuple[trimesh.Trimesh, ...] = ()
+
+    def __post_init__(self) -> None:
+        if np.shape(self.T_target_opening) != (4, 4):
+            raise ValueError(f"{self.object_id}: T_target_opening must be (4, 4)")
+        if not self.depth_m > 0:
+            raise ValueError(f"{self.object_id}: depth_m must be > 0, got {self.depth_m}")
+        if self.chamfer_mm < 0:
+            raise ValueError(f"{self.object_id}: chamfer_mm must be >= 0, got {self.chamfer_mm}")
+
+    @property
+    def T_target_tip(self) -> NDArray:
+        """The held part's tip frame in the assembled pose: the opening moved by -depth_m on z."""
+        T = np.array(self.T_target_opening, dtype=float)
+        T[:3, 3] -= self.depth_m * T[:3, 2]
+        return T
+
+    @property
+    def is_stand_in(self) -> bool:
+        return STAND_IN in self.geometry_source
+
+
+class UnknownObjectError(KeyError):
+    """An object id the catalogue does not know; the message lists the valid ids."""
+
+    def __str__(self) -> str:  # KeyError would print the message quoted
+        return str(self.args[0]) if self.args else "unknown object"
+
+
+def find_assets_dir(explicit: str | Path | None = None) -> Path | None:
+    """Where the AutoMate meshes are: ``explicit`` (--assets), $ESTAC_ASSETS, ``shared/automate``
+    beside the checkout, then the user cache (where ``estac-assets fetch`` puts them).
+
+    An explicit directory or $ESTAC_ASSETS that does not exist is an error; an existing one is
+    used even if it holds no assemblies (so an empty one selects the stand-ins).
+    """
+    for source, value in (("--assets", explicit), (f"${ASSETS_ENV}", os.environ.get(ASSETS_ENV))):
+        if value:
+            path = Path(value).expanduser()
+            if not path.is_dir():
+                raise FileNotFoundError(f"AutoMate assets directory from {source} not found: {path}")
+            return path
+    for path in (
+        Path(__file__).resolve().parents[2] / "shared" / "automate",
+        user_cache_dir() / "automate",
+    ):
+        if path.is_dir():
+            return path
+    return None
+
+
+def automate_ids_present(assets_dir: Path | None) -> list[str]:
+    """AutoMate ids whose plug and socket meshes are both in ``assets_dir``."""
+    if assets_dir is None:
+        return []
+    return sorted(
+        p.name
+        for p in assets_dir.iterdir()
+        if (p / AUTOMATE_PLUG).is_file() and (p / AUTOMATE_SOCKET).is_file()
+    )
+
+
+def list_objects(assets_dir: str | Path | None = None) -> list[str]:
+    """Every id ``get_object`` accepts: the paper ids, other AutoMate ids present, the locks."""
+    others = [i for i in automate_ids_present(find_assets_dir(assets_dir)) if i not in PAPER_IDS]
+    return [*PAPER_IDS, *others, *LOCK_IDS]
+
+
+def get_object(
+    object_id: str,
+    *,
+    assets_dir: str | Path | None = None,
+    chamfer_mm: float | None = None,
+) -> InsertionObject:
+    """The catalogue object ``object_id``; ``chamfer_mm`` None: as designed / as released."""
+    if chamfer_mm is not None and chamfer_mm < 0:
+        raise ValueError(f"chamfer_mm must be >= 0, got {chamfer_mm}")
+    if object_id in LOCK_IDS:
+        from models import locks
+
+        return locks.build_lock(object_id, chamfer_mm=chamfer_mm)
+    root = find_assets_dir(assets_dir)
+    if object_id in automate_ids_present(root):
+        from models import automate
+
+        assert root is not None
+        return automate.load_assembly(root, object_id, chamfer_mm=chamfer_mm or 0.0)
+    if object_id in PAPER_IDS:
+        from models import parametric
+
+        log.info("%s: AutoMate meshes not found, using the parametric stand-in", object_id)
+        return parametric.stand_in(object_id, chamfer_mm=chamfer_mm or 0.0)
+    valid = ", ".join(list_objects(assets_dir))
+    raise UnknownObjectError(f"unknown object id {object_id!r}; valid ids: {valid}")
+
+
+def load_object_file(path: str | Path) -> InsertionObject:
+    """A user-defined object from YAML: ``plug_mesh``, ``socket_mesh`` (relative to the file;
+    metres, assembled pose, z up, plug inserted along -z), ``depth_mm``, optional
+    ``chamfer_mm`` and ``name``. Problems raise one ValueError naming them."""
+    from models import automate
+
+    path = Path(path)
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"{path}: cannot read object file: {exc}") from exc
+    if not isinstance(spec, dict):
+        raise ValueError(f"{path}: expected a mapping with plug_mesh, socket_mesh, depth_mm")
+    missing = [k for k in ("plug_mesh", "socket_mesh", "depth_mm") if k not in spec]
+    if missing:
+        raise ValueError(f"{path}: missing field(s) {', '.join(missing)}")
+    unknown = set(spec) - {"plug_mesh", "socket_mesh", "depth_mm", "chamfer_mm", "name"}
+    if unknown:
+        raise ValueError(f"{path}: unknown field(s) {', '.join(sorted(unknown))}")
+    try:
+        depth_mm = float(spec["depth_mm"])
+        chamfer_mm = float(spec.get("chamfer_mm", 0.0))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: depth_mm and chamfer_mm must be numbers") from exc
+    if not depth_mm > 0 or chamfer_mm < 0:
+        raise ValueError(f"{path}: need depth_mm > 0 and chamfer_mm >= 0")
+    held = load_mesh_m(path.parent / str(spec["plug_mesh"]), "plug_mesh")
+    target = load_mesh_m(path.parent / str(spec["socket_mesh"]), "socket_mesh")
+    return automate.object_from_meshes(
+        object_id=path.stem,
+        name=str(spec.get("name", path.stem)),
+        held=held,
+        target=target,
+        depth_m=depth_mm * 1e-3,
+        chamfer_mm=chamfer_mm,
+        geometry_source=f"user:{path}",
+        kind="user",
+    )
+
+
+MAX_EXTENT_M = 1.0  # a part larger than this is taken to be in millimetres
+
+
+def load_mesh_m(path: Path, what: str) -> trimesh.Trimesh:
+    """A closed triangle mesh in metres, or a ValueError that names the problem."""
+    try:
+        mesh = trimesh.load(path, force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise ValueError(f"{what} {path}: cannot read mesh: {exc}") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{what} {path}: no triangles in the file")
+    if not mesh.is_watertight:
+        raise ValueError(f"{what} {path}: mesh is not watertight (closed), cannot collide it")
+    if float(np.max(mesh.extents)) > MAX_EXTENT_M:
+        raise ValueError(
+            f"{what} {path}: extent {np.max(mesh.extents):.1f} > {MAX_EXTENT_M} m, "
+            "the mesh appears to be in millimetres (scale it by 0.001)"
+        )
+    return mesh
