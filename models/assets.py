@@ -104,9 +104,10 @@ def fetch(
         url = f"{base}/{urllib.parse.quote(rel)}"
         log.info("fetching %s", url)
         try:
-            with urllib.request.urlopen(url, timeout=timeout_s) as response, partial.open(
-                "wb"
-            ) as out:
+            with (
+                urllib.request.urlopen(url, timeout=timeout_s) as response,
+                partial.open("wb") as out,
+            ):
                 shutil.copyfileobj(response, out)
         except OSError as exc:  # URLError is an OSError
             partial.unlink(missing_ok=True)
@@ -114,7 +115,7 @@ def fetch(
         got = sha256_file(partial)
         if got != expected:
             partial.unlink()
-            raise ValueError(f"sha256 mismatch for {rel} from {url}: expected {expected}, got {got}")
+            raise ValueError(f"sha256 mismatch for {rel} from {url}: want {expected}, got {got}")
         partial.replace(target)
         written.append(target)
     return written

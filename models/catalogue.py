@@ -153,7 +153,7 @@ class InsertionObject:
             raise ValueError(f"{self.object_id}: chamfer_mm must be >= 0, got {self.chamfer_mm}")
 
     @property
-    def T_target_tip(self) -> NDArray:
+    def T_target_tip(self) -> NDArray:  # noqa: N802 (frame name)
         """The held part's tip frame in the assembled pose: the opening moved by -depth_m on z."""
         T = np.array(self.T_target_opening, dtype=float)
         T[:3, 3] -= self.depth_m * T[:3, 2]
@@ -182,7 +182,7 @@ def find_assets_dir(explicit: str | Path | None = None) -> Path | None:
         if value:
             path = Path(value).expanduser()
             if not path.is_dir():
-                raise FileNotFoundError(f"AutoMate assets directory from {source} not found: {path}")
+                raise FileNotFoundError(f"AutoMate assets from {source} not found: {path}")
             return path
     for path in (
         Path(__file__).resolve().parents[2] / "shared" / "automate",
