@@ -83,7 +83,8 @@ def test_within_limits_passes_unchanged_and_clamps_otherwise():
 
 
 @pytest.mark.parametrize(
-    ("field", "value"), [("strain_limit_px", 0.0), ("insertion_min_m", 0.01), ("max_step_m", math.inf)]
+    ("field", "value"),
+    [("strain_limit_px", 0.0), ("insertion_min_m", 0.01), ("max_step_m", math.inf)],
 )
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -112,18 +113,18 @@ class RecordingArm:
 
 def _guarded(arm):
     frame = TaskFrame.from_start_pose(arm.tcp_pose(), np.array([0.0, 0.0, -1.0]))
-    return GuardedArm(arm, SafetyEnvelope(CONFIG), frame), frame
+    return GuardedArm(arm, SafetyEnvelope(CONFIG), frame)
 
 
 def test_guarded_arm_servos_only_allowed_commands():
     arm = RecordingArm()
-    guarded, frame = _guarded(arm)
+    guarded = _guarded(arm)
     np.testing.assert_allclose(guarded.measure(), np.zeros(6), atol=1e-12)
     verdict = guarded.servo(np.array([0.0, 0.0005, 0, 0, 0, 0]), 0.0, 0.0)
     assert verdict.allowed
     kind, pose = arm.calls[-1]
     assert kind == "servo"
-    np.testing.assert_allclose(pose[:3], arm.pose[:3] + [0.0, 0.0, -0.0005], atol=1e-12)
+    np.testing.assert_allclose(pose[:3], arm.pose[:3] + np.array([0.0, 0.0, -0.0005]), atol=1e-12)
     with pytest.raises(RuntimeError, match="measure"):
         guarded.servo(np.zeros(6), 0.0, 0.0)  # no fresh measurement: refused
     guarded.measure()
@@ -136,11 +137,11 @@ def test_guarded_arm_servos_only_allowed_commands():
 
 def test_retreat_moves_back_along_insertion_and_refuses_bad_measurements():
     arm = RecordingArm()
-    guarded, _ = _guarded(arm)
+    guarded = _guarded(arm)
     assert guarded.retreat(0.003)
     kind, (pose, speed_m_s) = arm.calls[-1]
     assert kind == "move_to" and speed_m_s == CONFIG.retreat_speed_m_s
-    np.testing.assert_allclose(pose[:3], arm.pose[:3] + [0.0, 0.0, 0.003], atol=1e-12)
+    np.testing.assert_allclose(pose[:3], arm.pose[:3] + np.array([0.0, 0.0, 0.003]), atol=1e-12)
     arm.pose = np.full(6, np.nan)
     assert not guarded.retreat(0.003)
     assert arm.calls[-1] == ("stop", None)
