@@ -1,0 +1,104 @@
+"""The simulated UR10: an ``Arm`` that drives the tool of a ``SimWorld``.
+
+The base frame is the world frame. ``servo`` only sets the target (like servoL, it returns at
+once; time advances when a sensor reads or ``move_to`` runs); ``tcp_pose`` is the MEASURED tool
+pose: where the object's tip would be with a rigid grasp, not the object itself, which the
+gel lets lag and slip. ``move_to`` is a linear move at ``speed_m_s`` that steps the world until
+the tool arrives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from control.arm import Arm
+from control.frames import matrix_to_ur_pose, transform, ur_pose_to_matrix
+from models.world import SimWorld
+from tactile.sensor import DeviceNotConnectedError
+
+ARRIVED_M = 1e-5  # move_to is done when the tool is this close to the goal ...
+ARRIVED_RAD = 1e-4  # ... and this well aligned
+MAX_MOVE_SPEED_M_S = 0.25
+ANGULAR_SPEED_PER_LINEAR = 10.0  # rad/s of rotation per m/s of move speed (0.1 m lever)
+SETTLE_TIMEOUT_S = 2.0  # simulated time allowed after the interpolation ends
+
+
+def _checked_pose(pose: NDArray) -> NDArray:
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"a pose must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose}")
+    return pose
+
+
+class SimArm(Arm):
+    """An ``Arm`` whose TCP is the tool of ``world``."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self._connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def _require_connection(self, what: str) -> None:
+        if not self._connected:
+            raise DeviceNotConnectedError(f"SimArm.{what}() before connect()")
+
+    def tcp_pose(self) -> NDArray:
+        self._require_connection("tcp_pose")
+        return matrix_to_ur_pose(self.world.tcp_matrix())
+
+    def servo(self, pose: NDArray) -> None:
+        self._require_connection("servo")
+        self.world.set_tool_target(ur_pose_to_matrix(_checked_pose(pose)))
+
+    def move_to(self, pose: NDArray, speed_m_s: float) -> None:
+        self._require_connection("move_to")
+        T_goal = ur_pose_to_matrix(_checked_pose(pose))
+        if not 0 < speed_m_s <= MAX_MOVE_SPEED_M_S:
+            raise ValueError(f"speed_m_s must be in (0, {MAX_MOVE_SPEED_M_S}], got {speed_m_s}")
+        T_start = self.world.tcp_matrix()
+        distance_m = float(np.linalg.norm(T_goal[:3, 3] - T_start[:3, 3]))
+        rotations = Rotation.from_matrix(np.stack([T_start[:3, :3], T_goal[:3, :3]]))
+        angle_rad = float((rotations[0].inv() * rotations[1]).magnitude())
+        duration_s = max(distance_m / speed_m_s, angle_rad / (ANGULAR_SPEED_PER_LINEAR * speed_m_s))
+        slerp = Slerp([0.0, 1.0], rotations)
+        period_s = self.world.control_period_s
+        n_ticks = max(1, int(np.ceil(duration_s / period_s)))
+        try:
+            for tick in range(1, n_ticks + 1):
+                fraction = tick / n_ticks
+                position = (1 - fraction) * T_start[:3, 3] + fraction * T_goal[:3, 3]
+                R = slerp([fraction]).as_matrix()[0]
+                self.world.set_tool_target(transform(R, position))
+                self.world.advance(period_s)
+            self.world.set_tool_target(T_goal)
+            deadline_s = self.world.time_s + SETTLE_TIMEOUT_S
+            while not self._arrived(T_goal):
+                if self.world.time_s > deadline_s:
+                    raise TimeoutError(f"SimArm.move_to: goal not reached in {SETTLE_TIMEOUT_S} s")
+                self.world.advance(period_s)
+        except BaseException:
+            self.world.stop_tool()
+            raise
+
+    def _arrived(self, T_goal: NDArray) -> bool:
+        T = self.world.tcp_matrix()
+        position_error_m = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
+        cos_angle = (np.trace(T[:3, :3].T @ T_goal[:3, :3]) - 1) / 2
+        angle_rad = float(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
+        return position_error_m < ARRIVED_M and angle_rad < ARRIVED_RAD
+
+    def stop(self) -> None:
+        self.world.stop_tool()
+
+    def disconnect(self) -> None:
+        if self._connected:
+            self.stop()
+        self._connected = False

@@ -1,0 +1,285 @@
+"""The simulated insertion world: one MuJoCo model stepped in simulated time.
+
+``SimWorld`` owns the model and its data and is shared by the simulated devices
+(``models.sim_arm.SimArm``, ``models.sim_gelsight.SimGelSight``, ``models.sim_camera``): the
+arm sets the tool's target, the tactile sensor advances time frame by frame. The tool is a
+mocap body moved like UR servoL (:func:`servo_step`: first-order tracking with speed and
+acceleration limits, updated every ``ServoConfig.control_period_s``); the held object follows
+it through the gel compliance of ``models.scene``, so contact forces and gel slip come from
+the physics.
+
+What the devices may see: the tool (TCP) pose and the head's pose relative to the pads (what
+the gel camera images). Everything else (object pose, depth, contact force) is ground truth,
+available only through :meth:`SimWorld.ground_truth`, for judging.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from control.frames import invert, transform
+from models.catalogue import Grasp, InsertionObject
+from models.scene import (
+    HELD_BODY,
+    TARGET_BODY,
+    TOOL_BODY,
+    ConvexPieces,
+    SceneConfig,
+    build_scene,
+    default_grasp,
+    quat_wxyz,
+)
+
+log = logging.getLogger(__name__)
+
+HISTORY_LENGTH = 1024  # head-offset samples kept (about 4 s at 250 Hz) for delayed sensors
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """How the tool follows servo targets (UR servoL with lookahead ~0.06 s, gain ~100)."""
+
+    control_period_s: float = 0.004  # how often the tool pose is updated (250 Hz)
+    tracking_time_constant_s: float = 0.03  # first-order lag towards the target
+    max_speed_m_s: float = 0.25
+    max_angular_speed_rad_s: float = 1.0
+    max_acceleration_m_s2: float = 2.0
+    max_angular_acceleration_rad_s2: float = 8.0
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not value > 0:
+                raise ValueError(f"ServoConfig.{name} must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The true state, for judging only (no device reports any of it)."""
+
+    t_s: float
+    T_world_tip: NDArray  # the held object's actual tip frame (the TCP with a rigid grasp)
+    T_opening_tip: NDArray  # the same, in the target's opening frame
+    insertion_depth_m: float  # how far the tip is below the opening's mouth (-z_opening)
+    lateral_error_m: float  # tip distance from the insertion axis
+    contact_force_n: float  # total normal force between the held part and the world
+    max_penetration_m: float  # deepest contact of the held part (0 when none)
+    T_pad_head: NDArray = field(repr=False)  # the head's offset from its rest pose on the pads
+
+
+def _limit_norm(vector: NDArray, limit: float) -> NDArray:
+    norm = float(np.linalg.norm(vector))
+    return vector * (limit / norm) if norm > limit else vector
+
+
+def servo_step(
+    pos: NDArray,
+    quat: NDArray,
+    vel: NDArray,
+    pos_target: NDArray,
+    quat_target: NDArray,
+    dt_s: float,
+    config: ServoConfig,
+) -> tuple[NDArray, NDArray, NDArray]:
+    """One tool update towards a target: returns the new (pos, quat wxyz, vel).
+
+    ``vel`` is (6,): linear velocity in the world frame, angular velocity in the tool frame.
+    The desired velocity is the error over the time constant, capped by the speed limit and by
+    the speed from which the acceleration limit can still stop at the target; the velocity
+    then moves towards it by at most the acceleration limit times ``dt_s``.
+    """
+    error = np.empty(6)
+    error[:3] = pos_target - pos
+    mujoco.mju_subQuat(error[3:], quat_target, quat)
+    new_vel = np.empty(6)
+    limits = (
+        (slice(0, 3), config.max_speed_m_s, config.max_acceleration_m_s2),
+        (slice(3, 6), config.max_angular_speed_rad_s, config.max_angular_acceleration_rad_s2),
+    )
+    for part, max_speed, max_accel in limits:
+        distance = float(np.linalg.norm(error[part]))
+        cap = min(max_speed, np.sqrt(2.0 * max_accel * distance))
+        desired = _limit_norm(error[part] / config.tracking_time_constant_s, cap)
+        new_vel[part] = vel[part] + _limit_norm(desired - vel[part], max_accel * dt_s)
+    new_quat = np.array(quat, dtype=float)
+    mujoco.mju_quatIntegrate(new_quat, new_vel[3:], dt_s)
+    return pos + new_vel[:3] * dt_s, new_quat, new_vel
+
+
+class SimWorld:
+    """The MuJoCo insertion scene with a servo-driven tool; time advances only when asked."""
+
+    def __init__(
+        self,
+        obj: InsertionObject,
+        pieces: ConvexPieces | None = None,
+        *,
+        T_world_target: NDArray | None = None,
+        T_world_tcp: NDArray | None = None,
+        grasp: Grasp | None = None,
+        scene_config: SceneConfig | None = None,
+        servo_config: ServoConfig | None = None,
+    ) -> None:
+        """A world for ``obj``; ``pieces`` default to ``models.collision.collision_geometry``.
+
+        ``T_world_tcp`` (the start tool pose) defaults to 20 mm above the opening, aligned;
+        ``grasp`` to the catalogue's (or ``models.scene.default_grasp``).
+        """
+        self.obj = obj
+        self.T_world_target = np.eye(4) if T_world_target is None else np.array(T_world_target)
+        self.T_world_opening = self.T_world_target @ np.asarray(obj.T_target_opening, dtype=float)
+        if T_world_tcp is None:
+            T_world_tcp = self.T_world_opening.copy()
+            T_world_tcp[:3, 3] += 0.02 * T_world_tcp[:3, 2]
+        if pieces is None:
+            from models.collision import collision_geometry
+
+            pieces = collision_geometry(obj)
+        self.grasp = grasp or obj.grasp or default_grasp(obj)
+        self.servo_config = servo_config or ServoConfig()
+        spec = build_scene(
+            obj, pieces, self.grasp, self.T_world_target, np.asarray(T_world_tcp), scene_config
+        )
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self._tool_mocap = int(self.model.body(TOOL_BODY).mocapid[0])
+        self._held_body = self.model.body(HELD_BODY).id
+        self._target_body = self.model.body(TARGET_BODY).id
+        self.T_tcp_pad = invert(obj.T_target_tip) @ self.grasp.T_held_pad
+        self._T_pad_tcp = invert(self.T_tcp_pad)
+        self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
+        self._tool_vel = np.zeros(6)
+        self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
+        self._target_quat = self.data.mocap_quat[self._tool_mocap].copy()
+        self._history_t_s = np.full(HISTORY_LENGTH, -np.inf)
+        self._history_T = np.tile(np.eye(4), (HISTORY_LENGTH, 1, 1))
+        self._history_count = 0
+        mujoco.mj_forward(self.model, self.data)
+        self._record_head_offset()
+
+    # --- time -------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def control_period_s(self) -> float:
+        return self._substeps * float(self.model.opt.timestep)
+
+    def advance_to(self, t_s: float) -> None:
+        """Step the physics (tool updates every control period) until ``time_s >= t_s``."""
+        half_step = 0.5 * self.model.opt.timestep
+        while self.data.time < t_s - half_step:
+            self._control_tick()
+
+    def advance(self, dt_s: float) -> None:
+        self.advance_to(self.time_s + dt_s)
+
+    def _control_tick(self) -> None:
+        m = self._tool_mocap
+        pos, quat = self.data.mocap_pos[m], self.data.mocap_quat[m]
+        at_rest = not self._tool_vel.any() and np.array_equal(pos, self._target_pos) and (
+            np.array_equal(quat, self._target_quat)
+        )
+        if not at_rest:
+            new_pos, new_quat, self._tool_vel = servo_step(
+                pos, quat, self._tool_vel, self._target_pos, self._target_quat,
+                self.control_period_s, self.servo_config,
+            )
+            if float(np.linalg.norm(self._tool_vel)) < 1e-7:  # settled: snap and rest
+                self._tool_vel[:] = 0.0
+                new_pos, new_quat = self._target_pos, self._target_quat
+            self.data.mocap_pos[m], self.data.mocap_quat[m] = new_pos, new_quat
+        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        if not np.isfinite(self.data.qpos).all() or self.data.warning[
+            mujoco.mjtWarning.mjWARN_BADQACC
+        ].number:
+            raise RuntimeError(f"simulation of {self.obj.object_id} diverged at t={self.time_s}s")
+        self._record_head_offset()
+
+    # --- the tool (what the arm measures and commands) -----------------------------------
+    def tcp_matrix(self) -> NDArray:
+        """T_world_tcp: the measured tool (TCP) pose, (4, 4)."""
+        m = self._tool_mocap
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, self.data.mocap_quat[m])
+        return transform(R.reshape(3, 3), self.data.mocap_pos[m])
+
+    def set_tool_target(self, T_world_tcp: NDArray) -> None:
+        """Where the tool should go (servoL target); it moves there as time advances."""
+        T = np.asarray(T_world_tcp, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("the tool target must be a finite 4x4 transform")
+        self._target_pos = T[:3, 3].copy()
+        quat = quat_wxyz(T[:3, :3])
+        # keep the quaternion in the tool's hemisphere so the update takes the short way
+        if float(np.dot(quat, self.data.mocap_quat[self._tool_mocap])) < 0:
+            quat = -quat
+        self._target_quat = quat
+
+    def stop_tool(self) -> None:
+        """Brake: the target becomes the current pose (the servo decelerates and holds)."""
+        m = self._tool_mocap
+        self._target_pos = self.data.mocap_pos[m].copy()
+        self._target_quat = self.data.mocap_quat[m].copy()
+
+    def tool_settled(self) -> bool:
+        return not self._tool_vel.any()
+
+    # --- what the gel camera sees -----------------------------------------------------------
+    def _head_offset(self) -> NDArray:
+        """The head's pose in its rest pose on the pads (identity when nothing pushes)."""
+        T_world_held = transform(
+            self.data.xmat[self._held_body].reshape(3, 3), self.data.xpos[self._held_body]
+        )
+        return invert(self.tcp_matrix() @ self.T_tcp_pad) @ T_world_held
+
+    def _record_head_offset(self) -> None:
+        i = self._history_count % HISTORY_LENGTH
+        self._history_t_s[i] = self.data.time
+        self._history_T[i] = self._head_offset()
+        self._history_count += 1
+
+    def head_offset_at(self, t_s: float) -> NDArray:
+        """``T_pad_head`` at the latest recorded time <= ``t_s`` (the last ~4 s are kept)."""
+        earlier = np.flatnonzero(self._history_t_s <= t_s + 1e-9)
+        if earlier.size == 0:
+            raise ValueError(f"no head pose recorded at or before t={t_s}s (too old)")
+        return self._history_T[earlier[np.argmax(self._history_t_s[earlier])]].copy()
+
+    # --- ground truth, for judging only ----------------------------------------------------
+    def ground_truth(self) -> GroundTruth:
+        T_world_held = transform(
+            self.data.xmat[self._held_body].reshape(3, 3), self.data.xpos[self._held_body]
+        )
+        T_world_tip = T_world_held @ self._T_pad_tcp
+        T_opening_tip = invert(self.T_world_opening) @ T_world_tip
+        force_n, penetration_m = self._held_contacts()
+        return GroundTruth(
+            t_s=self.time_s,
+            T_world_tip=T_world_tip,
+            T_opening_tip=T_opening_tip,
+            insertion_depth_m=float(-T_opening_tip[2, 3]),
+            lateral_error_m=float(np.hypot(*T_opening_tip[:2, 3])),
+            contact_force_n=force_n,
+            max_penetration_m=penetration_m,
+            T_pad_head=self._head_offset(),
+        )
+
+    def _held_contacts(self) -> tuple[float, float]:
+        """Total normal force on the held part and its deepest penetration."""
+        force = np.zeros(6)
+        total_n, penetration_m = 0.0, 0.0
+        geom_body = self.model.geom_bodyid
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            if self._held_body not in (geom_body[contact.geom1], geom_body[contact.geom2]):
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, force)
+            total_n += float(force[0])
+            penetration_m = max(penetration_m, float(-contact.dist))
+        return total_n, penetration_m
