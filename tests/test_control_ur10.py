@@ -1,0 +1,166 @@
+"""UR10Arm against a patched ur-rtde (the Arm contract + what the driver must send), and for
+real against a host with nothing listening."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+from contracts import ArmContract
+
+from control.ur10 import UR10Arm, UR10Config
+
+TCP_OFFSET = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
+START_POSE = [0.45, -0.2, 0.3, 0.0, 3.14, 0.0]
+
+
+class FakeRobot:
+    """The controller's side: a TCP that servoL/moveL put where they are told, and a call log."""
+
+    def __init__(self) -> None:
+        self.pose = list(START_POSE)
+        self.calls: list[tuple[str, tuple]] = []
+        self.connected = True
+
+    def names(self) -> list[str]:
+        return [name for name, _ in self.calls]
+
+
+class FakeControl:
+    def __init__(self, robot: FakeRobot) -> None:
+        self._robot = robot
+
+    def _log(self, name: str, *args) -> None:
+        self._robot.calls.append((name, args))
+
+    def setTcp(self, offset):  # noqa: N802 - the SDK's names
+        self._log("setTcp", offset)
+        return True
+
+    def initPeriod(self):  # noqa: N802
+        self._log("initPeriod")
+        return time.monotonic()
+
+    def waitPeriod(self, t_start):  # noqa: N802
+        self._log("waitPeriod", t_start)
+
+    def servoL(self, pose, speed, acceleration, time_s, lookahead_s, gain):  # noqa: N802
+        self._log("servoL", pose, speed, acceleration, time_s, lookahead_s, gain)
+        self._robot.pose = list(pose)
+        return True
+
+    def moveL(self, pose, speed, acceleration):  # noqa: N802
+        self._log("moveL", pose, speed, acceleration)
+        self._robot.pose = list(pose)
+        return True
+
+    def servoStop(self):  # noqa: N802
+        self._log("servoStop")
+        return True
+
+    def stopScript(self):  # noqa: N802
+        self._log("stopScript")
+
+    def disconnect(self):
+        self._log("control.disconnect")
+        self._robot.connected = False
+
+
+class FakeReceive:
+    def __init__(self, robot: FakeRobot) -> None:
+        self._robot = robot
+
+    def getActualTCPPose(self):  # noqa: N802
+        return list(self._robot.pose)
+
+    def disconnect(self):
+        self._robot.calls.append(("receive.disconnect", ()))
+
+
+@pytest.fixture
+def robot(monkeypatch) -> FakeRobot:
+    robot = FakeRobot()
+    hosts = []
+
+    def control(host, *args, **kwargs):
+        hosts.append(host)
+        return FakeControl(robot)
+
+    def receive(host, *args, **kwargs):
+        hosts.append(host)
+        return FakeReceive(robot)
+
+    monkeypatch.setattr("rtde_control.RTDEControlInterface", control)
+    monkeypatch.setattr("rtde_receive.RTDEReceiveInterface", receive)
+    robot.hosts = hosts
+    return robot
+
+
+class TestUR10ArmContract(ArmContract):
+    @pytest.fixture
+    def arm(self, robot):
+        return UR10Arm(UR10Config(host="ur10.test", tcp_offset=TCP_OFFSET))
+
+
+def test_connect_uses_config_host_and_tcp(robot):
+    arm = UR10Arm(UR10Config(host="ur10.test", tcp_offset=TCP_OFFSET))
+    arm.connect()
+    assert robot.hosts == ["ur10.test", "ur10.test"]
+    assert robot.calls[0] == ("setTcp", (list(TCP_OFFSET),))
+    arm.disconnect()
+
+
+def test_servo_sends_the_papers_servol_paced_by_the_controller(robot):
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        target = np.array(START_POSE) + np.array([0.0005, 0, 0, 0, 0, 0])
+        arm.servo(target)
+        names = robot.names()
+        i = names.index("servoL")
+        assert names[i - 1] == "initPeriod" and names[i + 1] == "waitPeriod"
+        pose, speed, acceleration, time_s, lookahead_s, gain = robot.calls[i][1]
+        np.testing.assert_allclose(pose, target)
+        assert (speed, acceleration, time_s, lookahead_s, gain) == (0.01, 0.5, 1 / 125, 0.06, 100)
+
+
+def test_every_exit_path_stops_servo_and_script(robot):
+    arm = UR10Arm(UR10Config(host="ur10.test"))
+    with pytest.raises(KeyError), arm:
+        arm.servo(np.array(START_POSE))
+        raise KeyError("a failure inside the session")
+    names = robot.names()
+    assert names[-4:] == ["servoStop", "stopScript", "control.disconnect", "receive.disconnect"]
+    assert not arm.is_connected
+
+
+def test_move_to_stops_servoing_first(robot):
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        arm.servo(np.array(START_POSE))
+        arm.move_to(np.array(START_POSE), 0.01)
+    names = robot.names()
+    assert names.index("moveL") > names.index("servoStop") > names.index("servoL")
+
+
+def test_config_requires_a_host_and_valid_servo_settings():
+    with pytest.raises(ValueError, match="host"):
+        UR10Config(host="")
+    with pytest.raises(ValueError, match="servo_lookahead_s"):
+        UR10Config(host="x", servo_lookahead_s=0.5)
+    with pytest.raises(ValueError, match="tcp_offset"):
+        UR10Config(host="x", tcp_offset=(0.0, 0.0, float("nan"), 0.0, 0.0, 0.0))
+
+
+def _port_in_use(port: int) -> bool:
+    with socket.socket() as probe:
+        return probe.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.skipif(_port_in_use(30004), reason="something listens on the RTDE port here")
+def test_unreachable_host_is_one_clear_connection_error():
+    arm = UR10Arm(UR10Config(host="127.0.0.1"))
+    start = time.perf_counter()
+    with pytest.raises(ConnectionError, match=r"cannot reach the UR controller at 127\.0\.0\.1"):
+        arm.connect()
+    assert time.perf_counter() - start < 5.0
+    assert not arm.is_connected
