@@ -1,0 +1,249 @@
+"""The insertion loop: tactile frame -> strain -> tip -> objective -> ESC -> safety -> servo.
+
+Paced by the tactile sensor: each iteration reads the NEWEST frame (never a queued old one),
+so the loop runs at the strain rate (9-16 Hz on the GelSight Mini) and on simulated time in
+the MuJoCo twin, where ``read()`` advances the simulation to the next frame. Time is the
+sensor's clock, relative to the first frame: the ESC's dither starts at sin(0) = 0, so the
+first command is the start pose itself.
+
+Pairing: the command for frame k (``esc.command(t_k)``) is judged by the objective measured
+at frame k + 1, which is fed as ``esc.update(t_k, L_{k+1})``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control.arm import Arm
+from control.esc import EscConfig, ExtremumSeekingController
+from control.frames import TaskFrame
+from control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
+from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
+from tactile.sensor import SensorTimeout, TactileSensor
+
+log = logging.getLogger(__name__)
+
+_Y = 1
+
+
+class StrainReadingLike(Protocol):
+    strain_px: float
+
+
+class StrainEstimatorLike(Protocol):
+    def update(self, image: NDArray) -> StrainReadingLike: ...
+
+
+StrainFactory = Callable[[NDArray], StrainEstimatorLike]  # first frame's image -> estimator
+
+
+@dataclass(frozen=True)
+class InsertionConfig:
+    """One insertion: the ESC, the safety limits and the stopping rules."""
+
+    depth_m: float  # d: how far the tip travels from the start to full insertion
+    esc: EscConfig = field(default_factory=EscConfig.paper)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    success_tolerance_m: float = SUCCESS_TOLERANCE_M  # success: L_insertion below this
+    timeout_s: float = 600.0  # give up after this long, sensor clock
+    read_timeout_s: float = 0.5  # no tactile frame within this: sensor lost
+    strain_margin: float = 0.1  # tracked patch margin, fraction of the frame
+    strain_deadband_px: float = 3.0  # strain below this reads as 0
+    back_off_m: float = 0.003  # retreat along -y after an abort (0: stay)
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, float) and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{item.name} must be finite and >= 0, got {value}")
+        for name in ("depth_m", "success_tolerance_m", "timeout_s", "read_timeout_s"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    def strain_factory(self) -> StrainFactory:
+        """``tactile.strain.StrainEstimator`` with this config's margin, deadband and limit."""
+        from tactile.strain import StrainEstimator
+
+        def build(template: NDArray) -> StrainEstimatorLike:
+            return StrainEstimator(
+                template,
+                margin=self.strain_margin,
+                deadband_px=self.strain_deadband_px,
+                abort_px=self.safety.strain_limit_px,
+            )
+
+        return build
+
+
+@dataclass(frozen=True)
+class StrainSample:
+    t_s: float  # the frame's time, sensor clock
+    strain_px: float
+    age_s: float  # how old the frame was once its strain was known
+
+
+class StrainSource:
+    """The newest tactile frame turned into strain; sensor loss and tracking loss as stops."""
+
+    def __init__(self, tactile: TactileSensor, factory: StrainFactory, read_timeout_s: float):
+        from tactile.tracker import TrackingLost
+
+        self._tracking_lost = TrackingLost
+        self._tactile = tactile
+        self._factory = factory
+        self._read_timeout_s = read_timeout_s
+        self._estimator: StrainEstimatorLike | None = None
+
+    def next(self) -> StrainSample | StopReason:
+        try:
+            frame = self._tactile.read(self._read_timeout_s)
+        except SensorTimeout:
+            log.warning("no tactile frame within %.2f s", self._read_timeout_s)
+            return StopReason.SENSOR_TIMEOUT
+        try:
+            if self._estimator is None:
+                self._estimator = self._factory(frame.image)
+            strain_px = float(self._estimator.update(frame.image).strain_px)
+        except self._tracking_lost as exc:
+            log.warning("tactile tracking lost: %s", exc)
+            return StopReason.TRACKING_LOST
+        return StrainSample(frame.t_s, strain_px, self._tactile.clock_s() - frame.t_s)
+
+
+@dataclass(frozen=True)
+class IterationSample:
+    """What one iteration saw and did (given to the callback, and recorded)."""
+
+    t_s: float  # since the first frame, sensor clock
+    strain_px: float
+    theta_measured: NDArray  # (6,) measured tip, task frame
+    insertion_error_m: float
+    objective: float
+    theta_hat: NDArray  # (6,)
+    theta_command: NDArray  # (6,) command the envelope allowed; NaN when it stopped
+    highpass: float  # ESC high-passed objective
+    lowpass: NDArray  # (6,) ESC low-passed demodulated objective
+
+
+@dataclass(frozen=True)
+class InsertionResult:
+    """Why the run stopped, and its time series (one row per tactile frame)."""
+
+    reason: StopReason
+    backed_off: bool
+    t_s: NDArray  # (N,)
+    strain_px: NDArray  # (N,)
+    theta_measured: NDArray  # (N, 6)
+    insertion_error_m: NDArray  # (N,)
+    objective: NDArray  # (N,)
+    theta_hat: NDArray  # (N, 6)
+    theta_command: NDArray  # (N, 6)
+    highpass: NDArray  # (N,)
+    lowpass: NDArray  # (N, 6)
+
+    @property
+    def success(self) -> bool:
+        return self.reason.is_success
+
+    @property
+    def y_measured_m(self) -> NDArray:
+        """Measured tip position along the insertion axis (N,)."""
+        return self.theta_measured[:, _Y]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1]) if len(self.t_s) else 0.0
+
+    @classmethod
+    def from_samples(
+        cls, reason: StopReason, backed_off: bool, samples: list[IterationSample]
+    ) -> InsertionResult:
+        columns = {
+            item.name: np.array([getattr(s, item.name) for s in samples], dtype=float)
+            for item in fields(IterationSample)
+        }
+        for name in ("theta_measured", "theta_hat", "theta_command", "lowpass"):
+            columns[name] = columns[name].reshape(-1, 6)
+        return cls(reason=reason, backed_off=backed_off, **columns)
+
+
+_BACK_OFF_AFTER = frozenset(
+    {StopReason.STRAIN_LIMIT, StopReason.FOLLOWING_ERROR, StopReason.TRACKING_LOST}
+)
+
+
+def run_insertion(
+    arm: Arm,
+    tactile: TactileSensor,
+    config: InsertionConfig,
+    task_frame: TaskFrame,
+    *,
+    strain_factory: StrainFactory | None = None,
+    callback: Callable[[IterationSample], bool | None] | None = None,
+) -> InsertionResult:
+    """Wiggle the held object into the hole; the arm is stopped however this returns.
+
+    ``task_frame`` has theta = 0 at the start pose and +y along the insertion. ``callback``
+    sees every iteration and stops the run by returning False. Aborts that leave the object
+    pressed (strain, following error, lost tracking) back off ``config.back_off_m``.
+    """
+    guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
+    esc = ExtremumSeekingController(config.esc)
+    source = StrainSource(tactile, strain_factory or config.strain_factory(), config.read_timeout_s)
+    samples: list[IterationSample] = []
+    reason: StopReason | None = None
+    backed_off = False
+    t0_s: float | None = None
+    y_start_m = math.nan
+    t_pending_s: float | None = None  # time of the command the next objective judges
+    try:
+        while reason is None:
+            sample = source.next()
+            if isinstance(sample, StopReason):
+                reason = guarded.halt(sample).reason
+                break
+            t0_s = sample.t_s if t0_s is None else t0_s
+            t_s = sample.t_s - t0_s
+            theta_measured = guarded.measure()
+            if not samples:
+                y_start_m = float(theta_measured[_Y])
+            error_m = float(insertion_error_m(theta_measured[_Y], y_start_m, config.depth_m))
+            value = float(objective(error_m, sample.strain_px, config.esc.strain_weight_m_per_px))
+            command = np.full(6, np.nan)
+            if not math.isfinite(value):
+                reason = guarded.halt(StopReason.NON_FINITE).reason
+            elif is_inserted(error_m, config.success_tolerance_m):
+                reason = guarded.halt(StopReason.SUCCESS).reason
+            elif t_s > config.timeout_s:
+                reason = guarded.halt(StopReason.TIMEOUT).reason
+            else:
+                if t_pending_s is not None:
+                    esc.update(t_pending_s, value)
+                verdict = guarded.servo(esc.command(t_s), sample.strain_px, sample.age_s)
+                if verdict.allowed:
+                    command = verdict.theta
+                    t_pending_s = t_s
+                else:
+                    reason = verdict.reason
+            state = esc.state
+            record = IterationSample(
+                t_s, sample.strain_px, theta_measured, error_m, value,
+                state.theta_hat, command, state.highpass, state.lowpass,
+            )  # fmt: skip
+            samples.append(record)
+            if callback is not None and callback(record) is False and reason is None:
+                reason = guarded.halt(StopReason.CALLBACK).reason
+        if reason in _BACK_OFF_AFTER and config.back_off_m > 0.0:
+            backed_off = guarded.retreat(config.back_off_m)
+    finally:
+        arm.stop()
+    assert reason is not None
+    log.info("insertion stopped: %s after %d frames", reason.value, len(samples))
+    return InsertionResult.from_samples(reason, backed_off, samples)

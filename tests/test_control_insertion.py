@@ -1,0 +1,175 @@
+"""The insertion loop in a fake chamfered-hole world: success, every stop path, the final stop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from contracts import ArmContract, TactileSensorContract
+from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
+
+from control.insertion import InsertionConfig, InsertionResult, run_insertion
+from control.safety import StopReason
+
+pytest.importorskip("tactile.tracker")  # the loop recognises tracking loss by its exception
+
+
+class TestFakeArmContract(ArmContract):
+    @pytest.fixture
+    def arm(self):
+        return FakeArm(HoleWorld())
+
+
+class TestFakeTactileContract(TactileSensorContract):
+    @pytest.fixture
+    def sensor(self):
+        return FakeTactile(HoleWorld())
+
+
+def run(
+    world: HoleWorld,
+    tactile: FakeTactile | None = None,
+    arm: FakeArm | None = None,
+    **config,
+) -> tuple[InsertionResult, FakeArm]:
+    arm = arm or FakeArm(world)
+    tactile = tactile or FakeTactile(world)
+    config.setdefault("timeout_s", 120.0)
+    with arm, tactile:
+        result = run_insertion(
+            arm,
+            tactile,
+            InsertionConfig(depth_m=world.depth_m, **config),
+            task_frame(),
+            strain_factory=DecodingStrain,
+        )
+    return result, arm
+
+
+@pytest.mark.parametrize(("x_hole_m", "seed"), [(0.001, 3), (-0.0015, 1)])
+def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
+    world = HoleWorld(x_hole_m=x_hole_m, seed=seed)
+    result, arm = run(world)
+    assert result.reason is StopReason.SUCCESS and result.success
+    assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
+    assert abs(result.y_measured_m[-1] - world.depth_m) < 0.0005
+    assert result.strain_px.max() > 0.0  # it found the hole by pressing on the chamfer
+    assert np.all(np.diff(result.t_s) > 0.0) and result.t_s[0] == 0.0
+    n = len(result.t_s)
+    for name in ("theta_hat", "theta_command", "theta_measured", "lowpass"):
+        assert getattr(result, name).shape == (n, 6)
+    assert np.isnan(result.theta_command[-1]).all()  # the success frame commanded nothing
+    assert arm.calls[-1] == "stop"
+
+
+def test_strain_above_the_limit_aborts_and_backs_off():
+    world = HoleWorld(x_hole_m=0.008, chamfer_m=0.0, gel_px_per_m=60_000.0)
+    result, arm = run(world)
+    assert result.reason is StopReason.STRAIN_LIMIT
+    assert result.strain_px[-1] > 15.0
+    assert result.backed_off and "move_to" in arm.calls
+    assert world.theta_tip[1] < result.y_measured_m[-1] - 0.002  # retreated along -y
+    assert arm.calls[-1] == "stop"
+
+
+def test_sensor_that_stops_sending_frames_stops_the_arm():
+    world = HoleWorld()
+    result, arm = run(world, tactile=FakeTactile(world, frames_before_silence=20))
+    assert result.reason is StopReason.SENSOR_TIMEOUT
+    assert len(result.t_s) == 20
+    assert arm.calls[-1] == "stop" and "move_to" not in arm.calls
+
+
+def test_stale_frames_stop_the_arm():
+    world = HoleWorld()
+    tactile = FakeTactile(world)
+    tactile.frame_age_s = 0.6
+    result, arm = run(world, tactile=tactile)
+    assert result.reason is StopReason.STALE_SENSOR
+    assert "servo" not in arm.calls and arm.calls[-1] == "stop"
+
+
+def test_tracking_loss_stops_and_backs_off():
+    world = HoleWorld()
+    tactile = FakeTactile(world)
+    tactile.lose_tracking_at = 30
+    result, arm = run(world, tactile=tactile)
+    assert result.reason is StopReason.TRACKING_LOST
+    assert len(result.t_s) == 30 and result.backed_off and "move_to" in arm.calls
+
+
+def test_timeout_on_the_sensor_clock():
+    world = HoleWorld(x_hole_m=0.008, chamfer_m=0.0)  # unreachable: never succeeds
+    result, _ = run(world, timeout_s=3.0)
+    assert result.reason is StopReason.TIMEOUT
+    assert 3.0 < result.duration_s < 3.2
+
+
+def test_a_bumped_arm_is_a_following_error():
+    world = HoleWorld()
+    arm = FakeArm(world)
+    seen = []
+
+    def bump(sample):
+        seen.append(sample)
+        if len(seen) == 25:
+            arm.pose_offset[0] = 0.006
+
+    with arm, FakeTactile(world) as tactile:
+        result = run_insertion(
+            arm, tactile, InsertionConfig(depth_m=world.depth_m), task_frame(),
+            strain_factory=DecodingStrain, callback=bump,
+        )  # fmt: skip
+    assert result.reason is StopReason.FOLLOWING_ERROR
+    assert len(result.t_s) == 26
+
+
+def test_a_non_finite_pose_stops_without_backing_off():
+    world = HoleWorld()
+    arm = FakeArm(world)
+    arm.pose_offset[:] = math.nan
+    result, _ = run(world, arm=arm)
+    assert result.reason is StopReason.NON_FINITE
+    assert "servo" not in arm.calls and "move_to" not in arm.calls and not result.backed_off
+
+
+def test_callback_sees_every_iteration_and_can_stop():
+    world = HoleWorld()
+    seen = []
+    arm = FakeArm(world)
+    with arm, FakeTactile(world) as tactile:
+        result = run_insertion(
+            arm, tactile, InsertionConfig(depth_m=world.depth_m), task_frame(),
+            strain_factory=DecodingStrain, callback=lambda s: seen.append(s) or len(seen) < 10,
+        )  # fmt: skip
+    assert result.reason is StopReason.CALLBACK
+    assert len(seen) == len(result.t_s) == 10
+    np.testing.assert_allclose([s.objective for s in seen], result.objective)
+    assert arm.calls[-1] == "stop"
+
+
+def test_an_error_inside_the_loop_still_stops_the_arm():
+    world = HoleWorld()
+
+    class FailingArm(FakeArm):
+        def servo(self, pose):
+            if self.calls.count("servo") == 5:
+                raise RuntimeError("controller fault")
+            super().servo(pose)
+
+    arm = FailingArm(world)
+    with pytest.raises(RuntimeError, match="controller fault"), FakeTactile(world) as tactile:
+        arm.connect()
+        run_insertion(
+            arm, tactile, InsertionConfig(depth_m=world.depth_m), task_frame(),
+            strain_factory=DecodingStrain,
+        )  # fmt: skip
+    assert arm.calls[-1] == "stop"
+
+
+@pytest.mark.parametrize(("field", "value"), [("depth_m", 0.0), ("timeout_s", math.inf)])
+def test_config_validation_names_the_field(field, value):
+    kwargs = {"depth_m": 0.01, field: value}
+    with pytest.raises(ValueError, match=field):
+        InsertionConfig(**kwargs)
