@@ -118,6 +118,37 @@ class StrainSource:
 
 
 @dataclass(frozen=True)
+class Observation:
+    """One frame's strain and the measured tip at that frame."""
+
+    t_s: float  # the frame's time, sensor clock
+    strain_px: float
+    age_s: float
+    theta_measured: NDArray  # (6,) task frame; NaN when the arm's reading was bad
+    insertion_error_m: float  # L_insertion, from the first observation's y
+
+
+class Probe:
+    """Observes the newest frame and the measured tip; L_insertion is relative to the first."""
+
+    def __init__(self, source: StrainSource, guarded: GuardedArm, depth_m: float) -> None:
+        self._source = source
+        self._guarded = guarded
+        self._depth_m = depth_m
+        self._y_start_m: float | None = None
+
+    def observe(self) -> Observation | StopReason:
+        sample = self._source.next()
+        if isinstance(sample, StopReason):
+            return sample
+        theta = self._guarded.measure()
+        if self._y_start_m is None:
+            self._y_start_m = float(theta[_Y])
+        error_m = float(insertion_error_m(theta[_Y], self._y_start_m, self._depth_m))
+        return Observation(sample.t_s, sample.strain_px, sample.age_s, theta, error_m)
+
+
+@dataclass(frozen=True)
 class IterationSample:
     """What one iteration saw and did (given to the callback, and recorded)."""
 
@@ -174,7 +205,7 @@ class InsertionResult:
         return cls(reason=reason, backed_off=backed_off, **columns)
 
 
-_BACK_OFF_AFTER = frozenset(
+BACK_OFF_AFTER = frozenset(  # aborts that leave the object pressed
     {StopReason.STRAIN_LIMIT, StopReason.FOLLOWING_ERROR, StopReason.TRACKING_LOST}
 )
 
@@ -197,36 +228,34 @@ def run_insertion(
     guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
     esc = ExtremumSeekingController(config.esc)
     source = StrainSource(tactile, strain_factory or config.strain_factory(), config.read_timeout_s)
+    probe = Probe(source, guarded, config.depth_m)
     samples: list[IterationSample] = []
     reason: StopReason | None = None
     backed_off = False
     t0_s: float | None = None
-    y_start_m = math.nan
     t_pending_s: float | None = None  # time of the command the next objective judges
     try:
         while reason is None:
-            sample = source.next()
-            if isinstance(sample, StopReason):
-                reason = guarded.halt(sample).reason
+            seen = probe.observe()
+            if isinstance(seen, StopReason):
+                reason = guarded.halt(seen).reason
                 break
-            t0_s = sample.t_s if t0_s is None else t0_s
-            t_s = sample.t_s - t0_s
-            theta_measured = guarded.measure()
-            if not samples:
-                y_start_m = float(theta_measured[_Y])
-            error_m = float(insertion_error_m(theta_measured[_Y], y_start_m, config.depth_m))
-            value = float(objective(error_m, sample.strain_px, config.esc.strain_weight_m_per_px))
+            t0_s = seen.t_s if t0_s is None else t0_s
+            t_s = seen.t_s - t0_s
+            value = float(
+                objective(seen.insertion_error_m, seen.strain_px, config.esc.strain_weight_m_per_px)
+            )
             command = np.full(6, np.nan)
             if not math.isfinite(value):
                 reason = guarded.halt(StopReason.NON_FINITE).reason
-            elif is_inserted(error_m, config.success_tolerance_m):
+            elif is_inserted(seen.insertion_error_m, config.success_tolerance_m):
                 reason = guarded.halt(StopReason.SUCCESS).reason
             elif t_s > config.timeout_s:
                 reason = guarded.halt(StopReason.TIMEOUT).reason
             else:
                 if t_pending_s is not None:
                     esc.update(t_pending_s, value)
-                verdict = guarded.servo(esc.command(t_s), sample.strain_px, sample.age_s)
+                verdict = guarded.servo(esc.command(t_s), seen.strain_px, seen.age_s)
                 if verdict.allowed:
                     command = verdict.theta
                     t_pending_s = t_s
@@ -234,13 +263,13 @@ def run_insertion(
                     reason = verdict.reason
             state = esc.state
             record = IterationSample(
-                t_s, sample.strain_px, theta_measured, error_m, value,
+                t_s, seen.strain_px, seen.theta_measured, seen.insertion_error_m, value,
                 state.theta_hat, command, state.highpass, state.lowpass,
             )  # fmt: skip
             samples.append(record)
             if callback is not None and callback(record) is False and reason is None:
                 reason = guarded.halt(StopReason.CALLBACK).reason
-        if reason in _BACK_OFF_AFTER and config.back_off_m > 0.0:
+        if reason in BACK_OFF_AFTER and config.back_off_m > 0.0:
             backed_off = guarded.retreat(config.back_off_m)
     finally:
         arm.stop()
