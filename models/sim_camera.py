@@ -1,0 +1,162 @@
+"""The simulated RealSense D435(i): renders any MuJoCo model headless from a chosen pose.
+
+The camera pose ``T_world_cam`` uses OpenCV's convention (x right, y down, z forward).
+MuJoCo's (OpenGL's) camera looks along its -z with +y up, so the GL camera gets
+``forward = R[:, 2]`` and ``up = -R[:, 1]``; the frustum is set from ``K`` so pixel (u, v)
+of the rendered image is exactly where ``K`` projects a point (pixel centres at integers).
+
+Depth noise follows the stereo model (error grows with the square of the distance):
+``sigma_m = depth_noise_coeff_per_m * z**2``; pixels next to a depth edge drop out with
+``edge_hole_prob`` (D435 loses depth at occlusion boundaries); depth is quantised to
+``depth_quantum_m`` (1 mm, the D435's default depth unit) and zeroed outside its range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.cameras import RgbdCamera, RgbdFrame
+
+# D435 colour stream at 848x480 (typical factory intrinsics; 69 x 42 deg field of view)
+D435_K_848x480 = np.array([[615.0, 0.0, 424.0], [0.0, 615.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class SimCameraConfig:
+    width_px: int = 848
+    height_px: int = 480
+    # sigma_m = coeff * z^2; stereo: subpixel 0.08 / (f 425 px * baseline 0.05 m) = 0.004
+    depth_noise_coeff_per_m: float = 0.004
+    edge_hole_prob: float = 0.5  # chance that a pixel at a depth discontinuity reads 0
+    edge_jump_m: float = 0.01  # neighbour depth difference that counts as an edge
+    depth_quantum_m: float = 0.001  # 1 mm depth unit
+    min_depth_m: float = 0.1
+    max_depth_m: float = 3.0
+    frame_period_s: float = 1.0 / 30.0  # simulated time between frames (30 fps)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.width_px <= 0 or self.height_px <= 0:
+            raise ValueError("width_px and height_px must be positive")
+        for name in ("depth_noise_coeff_per_m", "edge_hole_prob", "depth_quantum_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.edge_hole_prob > 1:
+            raise ValueError(f"edge_hole_prob must be in [0, 1], got {self.edge_hole_prob}")
+        if not 0 <= self.min_depth_m < self.max_depth_m:
+            raise ValueError("need 0 <= min_depth_m < max_depth_m")
+        if self.frame_period_s <= 0:
+            raise ValueError("frame_period_s must be positive")
+
+
+def noisy_depth(depth_m: NDArray, config: SimCameraConfig, rng: np.random.Generator) -> NDArray:
+    """Apply the D435-like noise model of the module docstring to an ideal depth image."""
+    depth = depth_m.astype(np.float32, copy=True)
+    valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
+    sigma = np.float32(config.depth_noise_coeff_per_m) * depth * depth
+    depth += sigma * rng.standard_normal(depth.shape, dtype=np.float32)
+    jump = np.zeros(depth.shape, dtype=bool)
+    jump[:, 1:] |= np.abs(np.diff(depth_m, axis=1)) > config.edge_jump_m
+    jump[:, :-1] |= jump[:, 1:].copy()
+    vertical = np.abs(np.diff(depth_m, axis=0)) > config.edge_jump_m
+    jump[1:, :] |= vertical
+    jump[:-1, :] |= vertical
+    holes = jump & (rng.random(depth.shape, dtype=np.float32) < config.edge_hole_prob)
+    if config.depth_quantum_m > 0:
+        depth = np.round(depth / config.depth_quantum_m) * np.float32(config.depth_quantum_m)
+    depth[~valid | holes] = 0.0
+    return depth
+
+
+class SimRgbdCamera(RgbdCamera):
+    """An ``RgbdCamera`` rendering ``model``/``data`` from ``T_world_cam`` (settable)."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        T_world_cam: NDArray,
+        K: NDArray | None = None,
+        config: SimCameraConfig | None = None,
+    ) -> None:
+        self.config = config or SimCameraConfig()
+        self.K = np.array(D435_K_848x480 if K is None else K, dtype=float)
+        if self.K.shape != (3, 3) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
+            raise ValueError("K must be a 3x3 pinhole matrix with positive focal lengths")
+        self._model = model
+        self._data = data
+        self.T_world_cam = T_world_cam
+        self._renderer: mujoco.Renderer | None = None
+        self._rng = np.random.default_rng(self.config.seed)
+        self._frame_index = 0
+
+    @property
+    def T_world_cam(self) -> NDArray:  # noqa: N802 (frame name)
+        """Ground-truth camera pose (OpenCV convention); only simulation knows it exactly."""
+        return self._T_world_cam.copy()
+
+    @T_world_cam.setter
+    def T_world_cam(self, T: NDArray) -> None:  # noqa: N802
+        T = np.asarray(T, dtype=float)
+        if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
+            raise ValueError("T_world_cam must be a 4x4 rigid transform")
+        self._T_world_cam = T.copy()
+
+    def connect(self) -> None:
+        if self._renderer is None:
+            cfg = self.config
+            self._renderer = mujoco.Renderer(self._model, cfg.height_px, cfg.width_px)
+
+    @property
+    def is_connected(self) -> bool:
+        return self._renderer is not None
+
+    def disconnect(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _place_gl_camera(self, scene: mujoco.MjvScene) -> None:
+        R = self._T_world_cam[:3, :3]
+        near = self._model.vis.map.znear * self._model.stat.extent
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        width, height = self.config.width_px, self.config.height_px
+        left, right = -near * (cx + 0.5) / fx, near * (width - 0.5 - cx) / fx
+        top, bottom = near * (cy + 0.5) / fy, -near * (height - 0.5 - cy) / fy
+        for gl_camera in scene.camera:
+            gl_camera.pos = self._T_world_cam[:3, 3]
+            gl_camera.forward = R[:, 2]
+            gl_camera.up = -R[:, 1]
+            gl_camera.frustum_center = 0.5 * (left + right)
+            gl_camera.frustum_width = 0.5 * (right - left)
+            gl_camera.frustum_bottom = bottom
+            gl_camera.frustum_top = top
+            gl_camera.frustum_near = near
+            gl_camera.orthographic = 0
+
+    def render_ideal(self) -> tuple[NDArray, NDArray]:
+        """Noise-free ``(rgb uint8 (H, W, 3), depth_m float32 (H, W))`` from the current pose."""
+        if self._renderer is None:
+            raise ConnectionError("SimRgbdCamera is not connected: call connect() first")
+        renderer = self._renderer
+        renderer.update_scene(self._data)
+        self._place_gl_camera(renderer.scene)
+        renderer.disable_depth_rendering()
+        rgb = renderer.render()
+        renderer.enable_depth_rendering()
+        depth_m = renderer.render()
+        renderer.disable_depth_rendering()
+        far = self._model.vis.map.zfar * self._model.stat.extent
+        depth_m[depth_m >= far * 0.999] = 0.0
+        return rgb, depth_m
+
+    def read(self, timeout_s: float = 1.0) -> RgbdFrame:
+        rgb, depth_ideal_m = self.render_ideal()
+        t_s = self._frame_index * self.config.frame_period_s
+        self._frame_index += 1
+        depth_m = noisy_depth(depth_ideal_m, self.config, self._rng)
+        return RgbdFrame(t_s=t_s, rgb=rgb, depth_m=depth_m, K=self.K.copy())

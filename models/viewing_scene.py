@@ -1,0 +1,76 @@
+"""A render-only MuJoCo scene for pose evaluation: a table and the target's visual mesh.
+
+No physics: the target is a static, non-colliding mesh geom posed at ``T_world_target`` (the
+catalogue's assembled frame of the target placed in the world), on a table whose top is the
+world's z = 0 plane. Shadows are off (they cost 10x on the software renderer).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from models.catalogue import InsertionObject
+
+TABLE_HALF_SIZE_M = (0.5, 0.5, 0.02)
+OFFSCREEN_SIZE_PX = (1280, 960)  # framebuffer big enough for 848x480 D435 frames
+
+
+def _quat_wxyz(R: NDArray) -> list[float]:
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return [float(w), float(x), float(y), float(z)]
+
+
+def add_visual_mesh(
+    body: mujoco.MjsBody, spec: mujoco.MjSpec, name: str, mesh: trimesh.Trimesh, rgba: list[float]
+) -> None:
+    """A non-colliding mesh geom whose vertices keep the mesh's own coordinates in ``body``."""
+    spec_mesh = spec.add_mesh()
+    spec_mesh.name = name
+    spec_mesh.uservert = np.asarray(mesh.vertices, dtype=float).ravel().tolist()
+    spec_mesh.userface = np.asarray(mesh.faces, dtype=int).ravel().tolist()
+    geom = body.add_geom()
+    geom.type = mujoco.mjtGeom.mjGEOM_MESH
+    geom.meshname = name
+    geom.contype = 0
+    geom.conaffinity = 0
+    geom.rgba = rgba
+
+
+def build_viewing_scene(
+    obj: InsertionObject, T_world_target: NDArray
+) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """A compiled scene: a table (top at z = 0), ``obj.target_mesh`` at ``T_world_target``."""
+    if np.shape(T_world_target) != (4, 4):
+        raise ValueError("T_world_target must be a 4x4 transform")
+    spec = mujoco.MjSpec()
+    spec.modelname = f"viewing_{obj.object_id}"
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE_PX
+    # Fix the clip planes (znear, zfar are fractions of the extent) so depth resolution does
+    # not depend on the object's size: near 2 cm, far 5 m.
+    spec.stat.extent = 1.0
+    spec.visual.map.znear = 0.02
+    spec.visual.map.zfar = 5.0
+    light = spec.worldbody.add_light()
+    light.pos = [0.3, -0.3, 1.5]
+    light.dir = [-0.2, 0.2, -1.0]
+    light.castshadow = False
+    table = spec.worldbody.add_geom()
+    table.type = mujoco.mjtGeom.mjGEOM_BOX
+    table.size = list(TABLE_HALF_SIZE_M)
+    table.pos = [0.0, 0.0, -TABLE_HALF_SIZE_M[2]]
+    table.rgba = [0.55, 0.45, 0.35, 1.0]
+    table.contype = 0
+    table.conaffinity = 0
+    body = spec.worldbody.add_body()
+    body.name = "target"
+    body.pos = np.asarray(T_world_target, dtype=float)[:3, 3].tolist()
+    body.quat = _quat_wxyz(np.asarray(T_world_target, dtype=float)[:3, :3])
+    add_visual_mesh(body, spec, "target_mesh", obj.target_mesh, [0.7, 0.72, 0.75, 1.0])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data

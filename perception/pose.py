@@ -1,0 +1,489 @@
+"""6-DoF pose of the insertion target in the camera frame, behind one interface.
+
+``PoseEstimator.estimate(frame, mask, model) -> PoseEstimate(T_cam_obj, score, time_s)``:
+``T_cam_obj`` places the target's assembled frame (``models.catalogue``) in the camera frame
+(OpenCV: x right, y down, z forward), ``score`` in [0, 1] says how well the posed mesh explains
+the depth image, ``time_s`` is the wall time of the call. Estimators are registered by name
+(``make_estimator("icp")``) for ``--estimator`` flags.
+
+``IcpPoseEstimator`` (Open3D, CPU): the masked depth becomes scene points, registered INTO
+points sampled from the target mesh (scene -> model: the partial view is a subset of the
+whole surface, so no visibility rendering is needed). Hypotheses come from FPFH + RANSAC and
+from the scene centroid with a grid of orientations (the opening axis on a hemisphere facing
+the camera, times roll steps within one symmetry period, so equivalent orientations of a
+symmetric part are not tried twice); every hypothesis is refined by point-to-plane ICP at the
+coarse voxel size, the best few by coarse-to-fine ICP with a Tukey kernel at full resolution,
+and the winner is the one whose visible surface agrees best with the depth image.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from models.catalogue import InsertionObject, Symmetry
+from perception.cameras import RgbdFrame
+from perception.optional import import_optional
+
+log = logging.getLogger(__name__)
+reg = o3d.pipelines.registration
+
+MAX_MESH_EXTENT_M = 1.0  # a target larger than this is taken for a mesh in millimetres
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    T_cam_obj: NDArray  # (4, 4) target's assembled frame in the camera frame
+    score: float  # 0..1, how well the posed mesh explains the depth image
+    time_s: float  # wall time of the estimate
+
+
+class PoseEstimator(abc.ABC):
+    """Estimates ``T_cam_obj`` of ``model.target_mesh`` from one RGB-D frame and a mask."""
+
+    name: str = ""
+
+    @abc.abstractmethod
+    def estimate(self, frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> PoseEstimate:
+        """Raise ``ValueError`` with one clear line for unusable input."""
+
+
+def check_inputs(frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> None:
+    """The checks every estimator shares: sizes, an object in the mask, metres."""
+    depth = np.asarray(frame.depth_m)
+    if depth.ndim != 2:
+        raise ValueError(f"depth_m must be (H, W), got shape {depth.shape}")
+    if np.shape(mask) != depth.shape:
+        raise ValueError(f"mask shape {np.shape(mask)} does not match depth shape {depth.shape}")
+    if np.shape(frame.rgb)[:2] != depth.shape:
+        raise ValueError(f"rgb shape {np.shape(frame.rgb)} does not match depth {depth.shape}")
+    K = np.asarray(frame.K)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError("K must be a 3x3 pinhole matrix with positive focal lengths")
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        raise ValueError("the mask is empty: nothing to estimate a pose from")
+    if not np.any(depth[mask] > 0):
+        raise ValueError("no valid depth inside the mask (all zero): is the target too close?")
+    extent_m = float(np.max(model.target_mesh.extents))
+    if extent_m > MAX_MESH_EXTENT_M:
+        raise ValueError(
+            f"target mesh of {model.object_id} is {extent_m:.1f} m across: it looks like "
+            "millimetres; meshes must be in metres (scale by 0.001)"
+        )
+
+
+def backproject(depth_m: NDArray, K: NDArray, mask: NDArray) -> NDArray:
+    """Camera-frame points (N, 3) of the masked pixels with valid depth."""
+    v, u = np.nonzero(np.asarray(mask, dtype=bool) & (depth_m > 0))
+    z = depth_m[v, u].astype(float)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.column_stack([x, y, z])
+
+
+@dataclass(frozen=True)
+class IcpConfig:
+    coarse_voxel_m: float = 0.002  # scene/model voxel for FPFH, RANSAC and hypothesis ICP
+    medium_voxel_m: float = 0.001  # scene voxel when refining the best hypotheses
+    medium_points: int = 1500  # cap on the medium scene cloud (seeded random subset)
+    fine_voxel_m: float = 0.0005  # scene voxel of the last ICP stage (about full resolution)
+    model_samples: int = 30000  # points sampled on the mesh surface (with face normals)
+    axis_directions: int = 16  # opening-axis directions on the hemisphere facing the camera
+    roll_step_deg: float = 60.0  # roll grid for parts without symmetry (coarser for n-fold)
+    screen_points: int = 300  # scene points when screening hypotheses
+    screen_model_points: int = 2000  # model points scoring (and centring) the hypotheses
+    screen_iterations: int = 8  # ICP iterations per hypothesis when screening
+    refine_best: int = 3  # hypotheses refined at full resolution
+    ransac_iterations: int = 20000
+    inlier_tolerance_m: float = 0.0015  # agreement between posed mesh and depth, for score
+    max_scene_points: int = 4000  # fine-stage cap (random subset, seeded)
+    retry_below_score: float = 0.7  # search a denser grid when the best score is lower
+    # the camera is placed to see the opening: drop hypotheses with the hole facing away
+    opening_faces_camera: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.fine_voxel_m <= self.medium_voxel_m <= self.coarse_voxel_m:
+            raise ValueError("need 0 < fine_voxel_m <= medium_voxel_m <= coarse_voxel_m")
+        for name in ("model_samples", "axis_directions", "screen_points", "screen_model_points",
+                     "screen_iterations", "medium_points",
+                     "refine_best", "ransac_iterations", "max_scene_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.roll_step_deg <= 360:
+            raise ValueError(f"roll_step_deg must be in (0, 360], got {self.roll_step_deg}")
+        if self.inlier_tolerance_m <= 0:
+            raise ValueError("inlier_tolerance_m must be positive")
+
+
+@dataclass(frozen=True)
+class ModelCloud:
+    """The target mesh prepared for registration (object frame)."""
+
+    fine: o3d.geometry.PointCloud  # dense surface samples with normals
+    coarse: o3d.geometry.PointCloud  # voxel-downsampled, with normals
+    coarse_fpfh: reg.Feature
+    points: NDArray  # (N, 3) fine points, for scoring
+    normals: NDArray  # (N, 3)
+    screen_points: NDArray  # (M, 3) a subset, for screening hypotheses
+    screen_normals: NDArray  # (M, 3)
+    T_obj_opening: NDArray
+    symmetry: Symmetry
+
+
+def _cloud(points: NDArray, normals: NDArray | None = None) -> o3d.geometry.PointCloud:
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if normals is not None:
+        cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def _fpfh(cloud: o3d.geometry.PointCloud, voxel_m: float) -> reg.Feature:
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel_m, max_nn=100)
+    return reg.compute_fpfh_feature(cloud, param)
+
+
+def prepare_model(
+    mesh: trimesh.Trimesh, T_obj_opening: NDArray, symmetry: Symmetry, config: IcpConfig
+) -> ModelCloud:
+    """Sample the mesh surface (seeded) and compute the coarse cloud's FPFH features."""
+    points, face_index = trimesh.sample.sample_surface(mesh, config.model_samples, seed=config.seed)
+    points = np.asarray(points)
+    normals = np.asarray(mesh.face_normals)[face_index]
+    screen = np.random.default_rng(config.seed).choice(
+        len(points), min(len(points), config.screen_model_points), replace=False
+    )
+    fine = _cloud(points, normals)
+    coarse = fine.voxel_down_sample(config.coarse_voxel_m)
+    coarse.normalize_normals()
+    return ModelCloud(
+        fine=fine,
+        coarse=coarse,
+        coarse_fpfh=_fpfh(coarse, config.coarse_voxel_m),
+        points=points,
+        normals=normals,
+        screen_points=points[screen],
+        screen_normals=normals[screen],
+        T_obj_opening=np.asarray(T_obj_opening, dtype=float),
+        symmetry=symmetry,
+    )
+
+
+def _invert(T: NDArray) -> NDArray:
+    inverse = np.eye(4)
+    inverse[:3, :3] = T[:3, :3].T
+    inverse[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return inverse
+
+
+def fibonacci_hemisphere(count: int) -> NDArray:
+    """``count`` unit vectors spread evenly over the hemisphere z < 0 (facing a camera)."""
+    k = np.arange(count) + 0.5
+    z = -k / count
+    radius = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
+    return np.column_stack([radius * np.cos(phi), radius * np.sin(phi), z])
+
+
+def _roll_angles_rad(symmetry: Symmetry, roll_step_deg: float) -> NDArray:
+    """Roll grid over one symmetry period (a single roll for continuous symmetry)."""
+    if symmetry.order == 0:
+        return np.zeros(1)
+    period_deg = 360.0 / symmetry.order
+    steps = max(1, round(period_deg / roll_step_deg))
+    return np.radians(np.arange(steps) * period_deg / steps)
+
+
+def orientation_hypotheses(
+    model: ModelCloud, axis_directions: int, roll_step_deg: float
+) -> list[NDArray]:
+    """Rotations R_cam_obj: the opening axis towards the camera, times roll steps."""
+    R_obj_opening = model.T_obj_opening[:3, :3]
+    rotations = []
+    for axis_cam in fibonacci_hemisphere(axis_directions):
+        # any rotation taking the opening's z to axis_cam, then roll about that axis
+        align, _ = Rotation.align_vectors([axis_cam], [[0.0, 0.0, 1.0]])
+        for roll in _roll_angles_rad(model.symmetry, roll_step_deg):
+            R_cam_opening = align.as_matrix() @ Rotation.from_rotvec([0, 0, roll]).as_matrix()
+            rotations.append(R_cam_opening @ R_obj_opening.T)
+    return rotations
+
+
+def _icp(
+    source: o3d.geometry.PointCloud,
+    target: o3d.geometry.PointCloud,
+    T_init: NDArray,
+    max_distance_m: float,
+    iterations: int,
+) -> reg.RegistrationResult:
+    estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max_distance_m))
+    criteria = reg.ICPConvergenceCriteria(
+        relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iterations
+    )
+    return reg.registration_icp(source, target, max_distance_m, T_init, estimation, criteria)
+
+
+def _subset(
+    cloud: o3d.geometry.PointCloud, count: int, rng: np.random.Generator
+) -> o3d.geometry.PointCloud:
+    """At most ``count`` points of ``cloud``, a seeded random subset."""
+    if len(cloud.points) <= count:
+        return cloud
+    keep = np.sort(rng.choice(len(cloud.points), count, replace=False))
+    return cloud.select_by_index(keep.tolist())
+
+
+def visible_agreement(
+    T_cam_obj: NDArray,
+    points_obj: NDArray,
+    normals_obj: NDArray,
+    depth_m: NDArray,
+    K: NDArray,
+    tolerance_m: float,
+) -> float:
+    """Fraction of the posed mesh's camera-facing points that the depth image confirms.
+
+    A point agrees when the depth at its pixel is within ``tolerance_m``; it contradicts when
+    the image sees farther (free space where the mesh would be); nearer readings (occluded,
+    e.g. by the part's own rim) and missing depth count neither way.
+    """
+    points = points_obj @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+    normals = normals_obj @ T_cam_obj[:3, :3].T
+    facing = (np.einsum("ij,ij->i", points, normals) < 0) & (points[:, 2] > 0)
+    points = points[facing]
+    if len(points) == 0:
+        return 0.0
+    u = np.round(K[0, 0] * points[:, 0] / points[:, 2] + K[0, 2]).astype(int)
+    v = np.round(K[1, 1] * points[:, 1] / points[:, 2] + K[1, 2]).astype(int)
+    height, width = depth_m.shape
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    observed = np.zeros(len(points))
+    observed[inside] = depth_m[v[inside], u[inside]]
+    difference = observed - points[:, 2]
+    agree = np.count_nonzero((observed > 0) & (np.abs(difference) <= tolerance_m))
+    contradict = np.count_nonzero(~inside | ((observed > 0) & (difference > tolerance_m)))
+    return agree / max(agree + contradict, 1)
+
+
+def _scene_coarse(points_cam: NDArray, config: IcpConfig) -> o3d.geometry.PointCloud:
+    """Voxel-downsampled scene with normals oriented towards the camera."""
+    coarse = _cloud(points_cam).voxel_down_sample(config.coarse_voxel_m)
+    if len(coarse.points) < 10:
+        raise ValueError(f"only {len(coarse.points)} scene points in the mask: too few")
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * config.coarse_voxel_m, max_nn=30)
+    coarse.estimate_normals(search)
+    coarse.orient_normals_towards_camera_location(np.zeros(3))
+    return coarse
+
+
+def global_hypothesis(
+    scene_coarse: o3d.geometry.PointCloud, model: ModelCloud, config: IcpConfig
+) -> NDArray:
+    """T_obj_cam from FPFH feature matching with RANSAC."""
+    distance_m = 1.5 * config.coarse_voxel_m
+    result = reg.registration_ransac_based_on_feature_matching(
+        scene_coarse, model.coarse, _fpfh(scene_coarse, config.coarse_voxel_m), model.coarse_fpfh,
+        False, distance_m, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+         reg.CorrespondenceCheckerBasedOnDistance(distance_m)],
+        reg.RANSACConvergenceCriteria(config.ransac_iterations, 0.999),
+    )
+    return np.asarray(result.transformation)
+
+
+def grid_hypotheses(
+    points_cam: NDArray, model: ModelCloud, axis_directions: int, roll_step_deg: float
+) -> list[NDArray]:
+    """T_obj_cam for each grid orientation, centred on the scene points."""
+    centroid_cam = points_cam.mean(axis=0)
+    view_cam = centroid_cam / np.linalg.norm(centroid_cam)
+    hypotheses = []
+    for R_cam_obj in orientation_hypotheses(model, axis_directions, roll_step_deg):
+        # match the scene centroid to the centroid of the side the camera would see
+        facing = (model.screen_normals @ R_cam_obj.T) @ view_cam < 0
+        visible_obj = model.screen_points[facing] if facing.any() else model.screen_points
+        T_cam_obj = np.eye(4)
+        T_cam_obj[:3, :3] = R_cam_obj
+        T_cam_obj[:3, 3] = centroid_cam - R_cam_obj @ visible_obj.mean(axis=0)
+        hypotheses.append(_invert(T_cam_obj))
+    return hypotheses
+
+
+def _opening_faces_camera(T_obj_cam: NDArray, T_obj_opening: NDArray) -> bool:
+    """Whether the opening's +z (out of the hole) points towards the camera."""
+    T_cam_opening = _invert(np.asarray(T_obj_cam)) @ T_obj_opening
+    return bool(T_cam_opening[:3, 2] @ T_cam_opening[:3, 3] < 0)
+
+
+def _score(
+    T_obj_cam: NDArray, fitness: float, points_obj: NDArray, normals_obj: NDArray,
+    depth_m: NDArray, K: NDArray, config: IcpConfig,
+) -> float:
+    """Scene points explained by the mesh x mesh surface confirmed by the depth image."""
+    agreement = visible_agreement(
+        _invert(T_obj_cam), points_obj, normals_obj, depth_m, K, config.inlier_tolerance_m
+    )
+    return fitness * agreement
+
+
+def _screen_and_refine(
+    hypotheses: list[NDArray], scene_coarse: o3d.geometry.PointCloud,
+    scene_medium: o3d.geometry.PointCloud, model: ModelCloud, depth_m: NDArray, K: NDArray,
+    config: IcpConfig, rng: np.random.Generator,
+) -> tuple[NDArray, float]:
+    """Best (T_obj_cam, score): short ICP on every hypothesis, longer on the best few."""
+    scene_screen = _subset(scene_coarse, config.screen_points, rng)
+    coarse_distance = 3.0 * config.coarse_voxel_m
+    screened = []
+    for T_obj_cam in hypotheses:
+        result = _icp(
+            scene_screen, model.coarse, T_obj_cam, coarse_distance, config.screen_iterations
+        )
+        if config.opening_faces_camera and not _opening_faces_camera(
+            result.transformation, model.T_obj_opening
+        ):
+            continue
+        score = _score(result.transformation, result.fitness, model.screen_points,
+                       model.screen_normals, depth_m, K, config)
+        screened.append((score, result.transformation))
+    if not screened:
+        raise ValueError("no pose hypothesis shows the opening to the camera")
+    screened.sort(key=lambda item: -item[0])
+    best_T, best_score = np.eye(4), -1.0
+    for _, T_obj_cam in screened[: config.refine_best]:
+        result = _icp(scene_medium, model.coarse, T_obj_cam, coarse_distance, 20)
+        result = _icp(scene_medium, model.fine, result.transformation, config.coarse_voxel_m, 20)
+        score = _score(result.transformation, result.fitness, model.screen_points,
+                       model.screen_normals, depth_m, K, config)
+        if score > best_score:
+            best_T, best_score = np.asarray(result.transformation), score
+    return best_T, best_score
+
+
+def register_depth(
+    depth_m: NDArray, K: NDArray, mask: NDArray, model: ModelCloud, config: IcpConfig
+) -> tuple[NDArray, float]:
+    """The pure core of ``IcpPoseEstimator``: ``(T_cam_obj, score)`` from a masked depth image.
+
+    When even the best hypothesis explains the image poorly (score below
+    ``config.retry_below_score``), the orientation grid is searched again twice as densely.
+    """
+    rng = np.random.default_rng(config.seed)
+    points_cam = backproject(depth_m, K, mask)
+    scene = _cloud(points_cam)
+    scene_coarse = _scene_coarse(points_cam, config)
+    scene_medium = _subset(
+        scene.voxel_down_sample(config.medium_voxel_m), config.medium_points, rng
+    )
+    hypotheses = [global_hypothesis(scene_coarse, model, config)]
+    hypotheses += grid_hypotheses(points_cam, model, config.axis_directions, config.roll_step_deg)
+    T_obj_cam, score = _screen_and_refine(
+        hypotheses, scene_coarse, scene_medium, model, depth_m, K, config, rng
+    )
+    if score < config.retry_below_score:
+        log.debug("icp: best score %.3f, searching a denser orientation grid", score)
+        dense = grid_hypotheses(
+            points_cam, model, 2 * config.axis_directions, config.roll_step_deg / 2.0
+        )
+        T_retry, score_retry = _screen_and_refine(
+            dense, scene_coarse, scene_medium, model, depth_m, K, config, rng
+        )
+        if score_retry > score:
+            T_obj_cam, score = T_retry, score_retry
+    scene_fine = _subset(scene.voxel_down_sample(config.fine_voxel_m), config.max_scene_points, rng)
+    result = _icp(scene_fine, model.fine, T_obj_cam, config.inlier_tolerance_m, 30)
+    score = _score(result.transformation, result.fitness, model.points, model.normals,
+                   depth_m, K, config)
+    return _invert(np.asarray(result.transformation)), float(score)
+
+
+class IcpPoseEstimator(PoseEstimator):
+    """Open3D global registration + coarse-to-fine ICP (see module docstring)."""
+
+    name = "icp"
+
+    def __init__(self, config: IcpConfig | None = None) -> None:
+        self.config = config or IcpConfig()
+        self._models: dict[tuple[str, str], ModelCloud] = {}
+
+    def prepared(self, model: InsertionObject) -> ModelCloud:
+        """The model cloud of ``model``, prepared once per mesh."""
+        key = (model.object_id, model.target_mesh.identifier_hash)
+        if key not in self._models:
+            self._models[key] = prepare_model(
+                model.target_mesh, model.T_target_opening, model.symmetry, self.config
+            )
+        return self._models[key]
+
+    def estimate(self, frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> PoseEstimate:
+        check_inputs(frame, mask, model)
+        prepared = self.prepared(model)
+        start_s = time.perf_counter()
+        o3d.utility.random.seed(self.config.seed)
+        T_cam_obj, score = register_depth(
+            np.asarray(frame.depth_m, dtype=np.float32), np.asarray(frame.K, dtype=float),
+            np.asarray(mask, dtype=bool), prepared, self.config,
+        )
+        elapsed_s = time.perf_counter() - start_s
+        log.debug("icp pose of %s: score %.3f in %.3f s", model.object_id, score, elapsed_s)
+        return PoseEstimate(T_cam_obj=T_cam_obj, score=score, time_s=elapsed_s)
+
+
+class FoundationPoseEstimator(PoseEstimator):
+    """NVlabs FoundationPose's ``register`` (needs its repository on PYTHONPATH and a GPU)."""
+
+    name = "foundationpose"
+
+    def __init__(self, refine_iterations: int = 5) -> None:
+        if refine_iterations < 1:
+            raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
+        self.refine_iterations = refine_iterations
+        hint = "clone NVlabs/FoundationPose, build it and put it on PYTHONPATH"
+        self._estimater = import_optional("estimater", hint)
+        self._rasterizer = import_optional("nvdiffrast.torch", hint)
+        self._sessions: dict[str, object] = {}
+
+    def _session(self, model: InsertionObject) -> object:
+        if model.object_id not in self._sessions:
+            mesh = model.target_mesh
+            self._sessions[model.object_id] = self._estimater.FoundationPose(
+                model_pts=np.asarray(mesh.vertices), model_normals=np.asarray(mesh.vertex_normals),
+                mesh=mesh, scorer=self._estimater.ScorePredictor(),
+                refiner=self._estimater.PoseRefinePredictor(),
+                glctx=self._rasterizer.RasterizeCudaContext(),
+            )
+        return self._sessions[model.object_id]
+
+    def estimate(self, frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> PoseEstimate:
+        check_inputs(frame, mask, model)
+        session = self._session(model)
+        start_s = time.perf_counter()
+        T_cam_obj = session.register(  # type: ignore[attr-defined]
+            K=np.asarray(frame.K, dtype=float), rgb=frame.rgb, depth=frame.depth_m,
+            ob_mask=np.asarray(mask, dtype=bool), iteration=self.refine_iterations,
+        )
+        return PoseEstimate(np.asarray(T_cam_obj, dtype=float), 1.0, time.perf_counter() - start_s)
+
+
+ESTIMATORS: dict[str, Callable[[], PoseEstimator]] = {
+    IcpPoseEstimator.name: IcpPoseEstimator,
+    FoundationPoseEstimator.name: FoundationPoseEstimator,
+}
+
+
+def make_estimator(name: str) -> PoseEstimator:
+    """A fresh estimator by registry name; unknown names list the valid ones."""
+    if name not in ESTIMATORS:
+        valid = ", ".join(ESTIMATORS)
+        raise LookupError(f"unknown pose estimator '{name}'; choose one of: {valid}")
+    return ESTIMATORS[name]()
