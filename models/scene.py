@@ -83,20 +83,35 @@ class GraspCompliance:
     """The gel grasp as springs at the pad centre, in the pad frame (z = pad normal).
 
     Tangential 3 N/mm: the 15 px strain abort (0.5 mm of slip in the gel at 0.0634 mm/px,
-    shifted corners counted twice) then means a few newtons. The rotational values are those of
-    a 10 x 10 mm contact patch with that shear stiffness (k_twist ~ k_t (a^2 + b^2) / 12) and a
-    gel about three times stiffer in compression (k_tilt ~ k_n a^2 / 12 per pad, two pads).
-    Armature (added inertia) keeps the explicit springs stable at a 1 ms step for light parts.
+    shifted corners counted twice) then means about 1.5 N, a few newtons near the abort. Twist
+    follows from it over a GelSight Mini patch (a x b = 14 x 18 mm): k_t (a^2 + b^2) / 12 ~
+    0.1 N m/rad. Tilt compresses the gel instead (E ~ 0.3 MPa, 3 mm thick, two pads, a head
+    face a little smaller than the patch): 2 E I / t ~ 0.5 N m/rad. Such a grasp lets a part
+    tilt a few degrees under a rim contact, which is what wiggling exploits (and why
+    ``rotation_locked`` exists for checking the geometry alone). Armature (added inertia)
+    keeps the explicit springs stable at a 1 ms step for light parts: keep
+    stiffness * timestep^2 / armature below ~1.
     """
 
     tangential_stiffness_n_m: float = 3000.0  # slip in the pad plane (x, y)
     normal_stiffness_n_m: float = 10000.0  # pressing into the gel (z)
-    tilt_stiffness_nm_rad: float = 0.2  # rotation about the in-plane axes (x, y)
-    twist_stiffness_nm_rad: float = 0.05  # rotation about the pad normal (z)
+    tilt_stiffness_nm_rad: float = 0.5  # rotation about the in-plane axes (x, y)
+    twist_stiffness_nm_rad: float = 0.1  # rotation about the pad normal (z)
     translational_damping_n_s_m: float = 8.0
-    rotational_damping_nm_s_rad: float = 2e-4
+    rotational_damping_nm_s_rad: float = 5e-4
     translational_armature_kg: float = 0.01
     rotational_armature_kg_m2: float = 2e-6
+
+    @classmethod
+    def rotation_locked(cls) -> GraspCompliance:
+        """A grasp that barely rotates (10x stiffer), for checking that a hole is real: with a
+        soft grasp, a part started 2 mm off can tilt over the rim and slide in (NOTES.md)."""
+        return cls(
+            tilt_stiffness_nm_rad=5.0,
+            twist_stiffness_nm_rad=5.0,
+            rotational_damping_nm_s_rad=5e-3,
+            rotational_armature_kg_m2=1e-5,
+        )
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():

@@ -16,6 +16,7 @@ available only through :meth:`SimWorld.ground_truth`, for judging.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -72,7 +73,7 @@ class GroundTruth:
 
 
 def _limit_norm(vector: NDArray, limit: float) -> NDArray:
-    norm = float(np.linalg.norm(vector))
+    norm = math.sqrt(float(vector @ vector))
     return vector * (limit / norm) if norm > limit else vector
 
 
@@ -101,8 +102,8 @@ def servo_step(
         (slice(3, 6), config.max_angular_speed_rad_s, config.max_angular_acceleration_rad_s2),
     )
     for part, max_speed, max_accel in limits:
-        distance = float(np.linalg.norm(error[part]))
-        cap = min(max_speed, np.sqrt(2.0 * max_accel * distance))
+        distance = math.sqrt(float(error[part] @ error[part]))
+        cap = min(max_speed, math.sqrt(2.0 * max_accel * distance))
         desired = _limit_norm(error[part] / config.tracking_time_constant_s, cap)
         new_vel[part] = vel[part] + _limit_norm(desired - vel[part], max_accel * dt_s)
     new_quat = np.array(quat, dtype=float)
@@ -124,7 +125,8 @@ class SimWorld:
         scene_config: SceneConfig | None = None,
         servo_config: ServoConfig | None = None,
     ) -> None:
-        """A world for ``obj``; ``pieces`` default to ``models.collision.collision_geometry``.
+        """A world for ``obj``; ``pieces`` default to ``models.collision.collision_geometry``
+        (the object's own convex pieces, or its cached convex decomposition).
 
         ``T_world_tcp`` (the start tool pose) defaults to 20 mm above the opening, aligned;
         ``grasp`` to the catalogue's (or ``models.scene.default_grasp``).
@@ -155,8 +157,8 @@ class SimWorld:
         self._tool_vel = np.zeros(6)
         self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
         self._target_quat = self.data.mocap_quat[self._tool_mocap].copy()
-        self._history_t_s = np.full(HISTORY_LENGTH, -np.inf)
-        self._history_T = np.tile(np.eye(4), (HISTORY_LENGTH, 1, 1))
+        # per control tick: time, then tool pos (3) + quat (4), held body pos (3) + xmat (9)
+        self._history = np.full((HISTORY_LENGTH, 20), -np.inf)
         self._history_count = 0
         mujoco.mj_forward(self.model, self.data)
         self._record_head_offset()
@@ -231,25 +233,34 @@ class SimWorld:
         return not self._tool_vel.any()
 
     # --- what the gel camera sees -----------------------------------------------------------
-    def _head_offset(self) -> NDArray:
-        """The head's pose in its rest pose on the pads (identity when nothing pushes)."""
-        T_world_held = transform(
-            self.data.xmat[self._held_body].reshape(3, 3), self.data.xpos[self._held_body]
-        )
-        return invert(self.tcp_matrix() @ self.T_tcp_pad) @ T_world_held
+    def _head_offset(self, state: NDArray) -> NDArray:
+        """The head's pose in its rest pose on the pads (identity when nothing pushes), from a
+        history row: tool pos, quat, held body pos, xmat."""
+        R_world_tool = np.empty(9)
+        mujoco.mju_quat2Mat(R_world_tool, state[3:7])
+        T_world_tool = transform(R_world_tool.reshape(3, 3), state[:3])
+        T_world_held = transform(state[10:19].reshape(3, 3), state[7:10])
+        return invert(T_world_tool @ self.T_tcp_pad) @ T_world_held
+
+    def _state(self) -> NDArray:
+        m, b = self._tool_mocap, self._held_body
+        return np.concatenate([
+            self.data.mocap_pos[m], self.data.mocap_quat[m], self.data.xpos[b], self.data.xmat[b]
+        ])
 
     def _record_head_offset(self) -> None:
-        i = self._history_count % HISTORY_LENGTH
-        self._history_t_s[i] = self.data.time
-        self._history_T[i] = self._head_offset()
+        row = self._history[self._history_count % HISTORY_LENGTH]
+        row[0] = self.data.time
+        row[1:] = self._state()
         self._history_count += 1
 
     def head_offset_at(self, t_s: float) -> NDArray:
         """``T_pad_head`` at the latest recorded time <= ``t_s`` (the last ~4 s are kept)."""
-        earlier = np.flatnonzero(self._history_t_s <= t_s + 1e-9)
+        times_s = self._history[:, 0]
+        earlier = np.flatnonzero(times_s <= t_s + 1e-9)
         if earlier.size == 0:
             raise ValueError(f"no head pose recorded at or before t={t_s}s (too old)")
-        return self._history_T[earlier[np.argmax(self._history_t_s[earlier])]].copy()
+        return self._head_offset(self._history[earlier[np.argmax(times_s[earlier])], 1:])
 
     # --- ground truth, for judging only ----------------------------------------------------
     def ground_truth(self) -> GroundTruth:
@@ -267,7 +278,7 @@ class SimWorld:
             lateral_error_m=float(np.hypot(*T_opening_tip[:2, 3])),
             contact_force_n=force_n,
             max_penetration_m=penetration_m,
-            T_pad_head=self._head_offset(),
+            T_pad_head=self._head_offset(self._state()),
         )
 
     def _held_contacts(self) -> tuple[float, float]:
