@@ -1,0 +1,88 @@
+"""The synthetic GelSight renderer: exact ground truth, determinism, sensor effects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tactile.synthetic import (
+    head_mask,
+    make_gel_texture,
+    press_and_wiggle_sequence,
+    render_gel_frame,
+    warp_texture,
+)
+from tactile.tracker import apply_homography, patch_corners
+
+
+def test_texture_is_deterministic_and_seeded() -> None:
+    a, b, c = make_gel_texture(1), make_gel_texture(1), make_gel_texture(2)
+    assert a.dtype == np.float32 and a.shape == (240, 320)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).mean() > 5.0
+    assert 20.0 <= a.min() and a.max() <= 230.0 and a.std() > 15.0
+
+
+def test_contact_mask_changes_the_texture() -> None:
+    pressed = make_gel_texture(1)
+    untouched = make_gel_texture(1, contact=np.zeros((240, 320)))
+    inside = head_mask() > 0.99
+    assert (pressed - untouched)[inside].mean() > 10.0
+    with pytest.raises(ValueError, match="contact"):
+        make_gel_texture(1, contact=np.zeros((10, 10)))
+
+
+def test_integer_shift_moves_pixels_exactly() -> None:
+    texture = make_gel_texture(4)
+    H = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 3.0], [0.0, 0.0, 1.0]])
+    moved = warp_texture(texture, H)
+    np.testing.assert_allclose(moved[3:, 2:], texture[:-3, :-2], atol=1e-4)
+
+
+def test_subpixel_warp_matches_an_analytic_texture() -> None:
+    """A smooth analytic pattern warped by 0.3 px: the spline sampling error is < 1e-4 px."""
+    y, x = np.mgrid[0:240, 0:320].astype(np.float64)
+    period = 40.0
+    texture = 120 + 50 * np.cos(2 * np.pi * x / period) * np.cos(2 * np.pi * y / period)
+    H = np.array([[1.0, 0.0, 0.3], [0.0, 1.0, -0.2], [0.0, 0.0, 1.0]])
+    expected = 120 + 50 * np.cos(2 * np.pi * (x - 0.3) / period) * np.cos(
+        2 * np.pi * (y + 0.2) / period
+    )
+    inner = np.s_[10:-10, 10:-10]
+    # 1e-3 grey levels at a slope of up to 50 * 2 pi / 40 grey levels per px
+    assert np.abs(warp_texture(texture, H) - expected)[inner].max() < 1e-3 * 50 * 2 * np.pi / 40
+
+
+def test_render_applies_gain_bias_noise_and_jpeg() -> None:
+    texture = make_gel_texture(5)
+    clean = render_gel_frame(texture, np.eye(3), noise_sigma=0, jpeg_quality=None)
+    assert clean.dtype == np.uint8
+    np.testing.assert_array_equal(clean, np.rint(texture).astype(np.uint8))
+    drifted = render_gel_frame(
+        texture, np.eye(3), gain=0.8, bias=10.0, noise_sigma=0, jpeg_quality=None
+    )
+    assert np.abs(drifted.astype(float) - (0.8 * texture + 10.0)).max() <= 0.5
+    noisy = render_gel_frame(texture, np.eye(3), rng=np.random.default_rng(0))
+    residual = noisy.astype(float) - texture
+    assert 1.5 < residual.std() < 3.5  # sigma 2 plus JPEG q90
+    with pytest.raises(ValueError, match="rng"):
+        render_gel_frame(texture, np.eye(3))
+    with pytest.raises(ValueError, match=r"\(3, 3\)"):
+        render_gel_frame(texture, np.eye(2), noise_sigma=0)
+
+
+def test_sequence_ground_truth() -> None:
+    frames = list(press_and_wiggle_sequence(12, seed=7, max_corner_motion_px=6.0))
+    c0 = patch_corners((240, 320))
+    np.testing.assert_allclose(frames[0].H, np.eye(3), atol=1e-12)
+    motion = np.array([np.linalg.norm(f.corners_px - c0, axis=1).max() for f in frames])
+    assert motion.max() == pytest.approx(6.0)
+    for f in frames:
+        np.testing.assert_allclose(apply_homography(f.H, c0), f.corners_px, atol=1e-9)
+        assert f.image.shape == (240, 320) and f.image.dtype == np.uint8
+    assert frames[0].gain == 1.0 and frames[0].bias == 0.0
+    assert len({round(f.gain, 6) for f in frames}) > 5  # the LEDs drift
+    again = list(press_and_wiggle_sequence(12, seed=7, max_corner_motion_px=6.0))
+    np.testing.assert_array_equal(frames[5].image, again[5].image)
+    with pytest.raises(ValueError, match="n_frames"):
+        next(press_and_wiggle_sequence(0, seed=1))
