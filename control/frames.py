@@ -23,13 +23,13 @@ Conventions (the only place they are defined):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
-EULER_SEQUENCE = "XYZ"  # intrinsic x-y-z
+EULER_SEQUENCE = "XYZ"  # intrinsic x-y-z, as scipy names it (the tests compare against scipy)
 
 # Rotation of the task frame in the opening frame: columns are x_task, y_task, z_task.
 R_OPENING_TASK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -40,6 +40,73 @@ def _check_shape(name: str, value: NDArray, shape: tuple[int, ...]) -> NDArray:
     if array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     return array
+
+
+# Closed forms instead of scipy's Rotation: the loop converts twice per tactile frame and
+# Rotation.from_matrix alone costs ~0.1 ms here.
+
+
+def _skew(v: NDArray) -> NDArray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def rotvec_to_matrix(rotvec: NDArray) -> NDArray:
+    """Rotation vector (3,) -> rotation matrix (3, 3) (Rodrigues' formula)."""
+    rotvec = _check_shape("rotvec", rotvec, (3,))
+    angle = math.sqrt(float(rotvec @ rotvec))
+    if angle < 1e-12:
+        return np.eye(3) + _skew(rotvec)
+    K = _skew(rotvec / angle)
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def matrix_to_rotvec(R: NDArray) -> NDArray:
+    """Rotation matrix (3, 3) -> rotation vector (3,), angle in [0, pi] (via a unit quaternion)."""
+    R = _check_shape("R", R, (3, 3))
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    i = int(np.argmax([trace, R[0, 0], R[1, 1], R[2, 2]]))
+    if i == 0:  # Shepperd: divide by the largest quaternion component
+        w = 0.5 * math.sqrt(max(1.0 + trace, 0.0))
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (4.0 * w)
+    else:
+        a = i - 1
+        b, c = (a + 1) % 3, (a + 2) % 3
+        v = np.empty(3)
+        v[a] = 0.5 * math.sqrt(max(1.0 + R[a, a] - R[b, b] - R[c, c], 0.0))
+        v[b] = (R[b, a] + R[a, b]) / (4.0 * v[a])
+        v[c] = (R[c, a] + R[a, c]) / (4.0 * v[a])
+        w = (R[c, b] - R[b, c]) / (4.0 * v[a])
+    if w < 0.0:
+        w, v = -w, -v
+    sin_half = math.sqrt(float(v @ v))
+    if sin_half < 1e-12:
+        return 2.0 * v
+    return 2.0 * math.atan2(sin_half, w) / sin_half * v
+
+
+def euler_to_matrix(angles_rad: NDArray) -> NDArray:
+    """x-y-z intrinsic Euler angles (3,) -> rotation matrix Rx(alpha) Ry(beta) Rz(gamma)."""
+    angles_rad = _check_shape("angles_rad", angles_rad, (3,))
+    ca, cb, cg = np.cos(angles_rad)
+    sa, sb, sg = np.sin(angles_rad)
+    return np.array(
+        [
+            [cb * cg, -cb * sg, sb],
+            [ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb],
+            [sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb],
+        ]
+    )
+
+
+def matrix_to_euler(R: NDArray) -> NDArray:
+    """Rotation matrix (3, 3) -> x-y-z intrinsic Euler angles (3,), beta in [-pi/2, pi/2].
+
+    At beta = +-pi/2 (gimbal lock; far outside the +-0.5 rad arena) alpha and gamma share one
+    degree of freedom and the split is arbitrary.
+    """
+    R = _check_shape("R", R, (3, 3))
+    beta = math.asin(min(1.0, max(-1.0, R[0, 2])))
+    return np.array([math.atan2(-R[1, 2], R[2, 2]), beta, math.atan2(-R[0, 1], R[0, 0])])
 
 
 def transform(R: NDArray, p: NDArray) -> NDArray:
@@ -59,38 +126,35 @@ def invert(T: NDArray) -> NDArray:
 def ur_pose_to_matrix(pose: NDArray) -> NDArray:
     """UR pose ``[x, y, z, rx, ry, rz]`` -> (4, 4) transform."""
     pose = _check_shape("pose", pose, (6,))
-    return transform(Rotation.from_rotvec(pose[3:]).as_matrix(), pose[:3])
+    return transform(rotvec_to_matrix(pose[3:]), pose[:3])
 
 
 def matrix_to_ur_pose(T: NDArray) -> NDArray:
     """(4, 4) transform -> UR pose ``[x, y, z, rx, ry, rz]`` (rotation vector angle <= pi)."""
     T = _check_shape("T", T, (4, 4))
-    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+    return np.concatenate([T[:3, 3], matrix_to_rotvec(T[:3, :3])])
 
 
 def euler_to_rotvec(angles_rad: NDArray) -> NDArray:
     """x-y-z intrinsic Euler angles (3,) -> rotation vector (3,)."""
-    angles_rad = _check_shape("angles_rad", angles_rad, (3,))
-    return Rotation.from_euler(EULER_SEQUENCE, angles_rad).as_rotvec()
+    return matrix_to_rotvec(euler_to_matrix(angles_rad))
 
 
 def rotvec_to_euler(rotvec: NDArray) -> NDArray:
     """Rotation vector (3,) -> x-y-z intrinsic Euler angles (3,)."""
-    rotvec = _check_shape("rotvec", rotvec, (3,))
-    return Rotation.from_rotvec(rotvec).as_euler(EULER_SEQUENCE)
+    return matrix_to_euler(rotvec_to_matrix(rotvec))
 
 
 def theta_to_matrix(theta: NDArray) -> NDArray:
     """theta (6,) -> T(theta), the tip displacement in the task frame."""
     theta = _check_shape("theta", theta, (6,))
-    return transform(Rotation.from_euler(EULER_SEQUENCE, theta[3:]).as_matrix(), theta[:3])
+    return transform(euler_to_matrix(theta[3:]), theta[:3])
 
 
 def matrix_to_theta(T: NDArray) -> NDArray:
     """T(theta) (4, 4) -> theta (6,)."""
     T = _check_shape("T", T, (4, 4))
-    angles = Rotation.from_matrix(T[:3, :3]).as_euler(EULER_SEQUENCE)
-    return np.concatenate([T[:3, 3], angles])
+    return np.concatenate([T[:3, 3], matrix_to_euler(T[:3, :3])])
 
 
 def task_pose_from_opening(
