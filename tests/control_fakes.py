@@ -69,16 +69,10 @@ class HoleWorld:
         return self.t_s
 
 
-class FakeArm(Arm):
-    """Tracks ``servo`` targets by the next tactile frame; logs every call."""
+class _Connection:
+    """The connected flag both fakes keep."""
 
-    max_speed_m_s = 0.05
-
-    def __init__(self, world: HoleWorld) -> None:
-        self.world = world
-        self.calls: list[str] = []
-        self._connected = False
-        self.pose_offset = np.zeros(6)  # added to the measured pose (a bump, a bad reading)
+    _connected = False
 
     @property
     def is_connected(self) -> bool:
@@ -86,6 +80,17 @@ class FakeArm(Arm):
 
     def connect(self) -> None:
         self._connected = True
+
+
+class FakeArm(_Connection, Arm):
+    """Tracks ``servo`` targets by the next tactile frame; logs every call."""
+
+    max_speed_m_s = 0.05
+
+    def __init__(self, world: HoleWorld) -> None:
+        self.world = world
+        self.calls: list[str] = []
+        self.pose_offset = np.zeros(6)  # added to the measured pose (a bump, a bad reading)
 
     def disconnect(self) -> None:
         self.stop()
@@ -127,23 +132,22 @@ class FakeArm(Arm):
 _LOST = 255  # marker byte: the tracker loses the patch on this frame
 
 
-class FakeTactile(TactileSensor):
+class FakeTactile(_Connection, TactileSensor):
     """Reads advance the world one frame; the image carries the strain (centi-px, 2 bytes)."""
 
-    def __init__(self, world: HoleWorld, *, frames_before_silence: int | None = None) -> None:
+    def __init__(
+        self,
+        world: HoleWorld,
+        *,
+        frames_before_silence: int | None = None,  # then every read times out
+        lose_tracking_at: int | None = None,  # the tracker fails on this frame
+        frame_age_s: float = 0.002,  # how old a frame is when it is returned
+    ) -> None:
         self.world = world
         self.frames_before_silence = frames_before_silence
-        self.lose_tracking_at: int | None = None
-        self.frame_age_s = 0.002  # how old a frame is when it is returned
+        self.lose_tracking_at = lose_tracking_at
+        self.frame_age_s = frame_age_s
         self.n_frames = 0
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    def connect(self) -> None:
-        self._connected = True
 
     def disconnect(self) -> None:
         self._connected = False

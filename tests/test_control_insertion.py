@@ -83,18 +83,14 @@ def test_sensor_that_stops_sending_frames_stops_the_arm():
 
 def test_stale_frames_stop_the_arm():
     world = HoleWorld()
-    tactile = FakeTactile(world)
-    tactile.frame_age_s = 0.6
-    result, arm = run(world, tactile=tactile)
+    result, arm = run(world, tactile=FakeTactile(world, frame_age_s=0.6))
     assert result.reason is StopReason.STALE_SENSOR
     assert "servo" not in arm.calls and arm.calls[-1] == "stop"
 
 
 def test_tracking_loss_stops_and_backs_off():
     world = HoleWorld()
-    tactile = FakeTactile(world)
-    tactile.lose_tracking_at = 30
-    result, arm = run(world, tactile=tactile)
+    result, arm = run(world, tactile=FakeTactile(world, lose_tracking_at=30))
     assert result.reason is StopReason.TRACKING_LOST
     assert len(result.t_s) == 30 and result.backed_off and "move_to" in arm.calls
 
