@@ -148,6 +148,7 @@ class FakeTactile(_Connection, TactileSensor):
         self.lose_tracking_at = lose_tracking_at
         self.frame_age_s = frame_age_s
         self.n_frames = 0
+        self.strain_px_sent: list[float] = []  # the true strain behind each frame
 
     def disconnect(self) -> None:
         self._connected = False
@@ -161,12 +162,38 @@ class FakeTactile(_Connection, TactileSensor):
         if self.frames_before_silence is not None and self.n_frames >= self.frames_before_silence:
             raise SensorTimeout(f"no tactile frame within {timeout_s} s")
         t_s = self.world.advance()
-        centi_px = min(round(self.world.strain_px() * 100), 65535)
+        self.strain_px_sent.append(self.world.strain_px())
+        image = self.image(self.strain_px_sent[-1])
+        self.n_frames += 1
+        return TactileFrame(t_s, image)
+
+    def image(self, strain_px: float) -> NDArray:
+        """The strain written into pixels for ``DecodingStrain``."""
+        centi_px = min(round(strain_px * 100), 65535)
         image = np.zeros((4, 4), dtype=np.uint8)
         image[0, 0], image[0, 1] = divmod(centi_px, 256)
         image[1, 0] = _LOST if self.n_frames == self.lose_tracking_at else 0
-        self.n_frames += 1
-        return TactileFrame(t_s, image)
+        return image
+
+
+class RenderedTactile(FakeTactile):
+    """Renders a synthetic gel image shifted by strain / 2 px (a pure shift s reads 2|s|), for
+    the real ``tactile.strain.StrainEstimator``. Small frames keep the tests fast."""
+
+    shape = (120, 160)
+
+    def __init__(self, world: HoleWorld, **kwargs) -> None:
+        super().__init__(world, **kwargs)
+        from tactile.synthetic import make_gel_texture
+
+        self._texture = make_gel_texture(world.seed, self.shape)
+        self._rng = np.random.default_rng(world.seed)
+
+    def image(self, strain_px: float) -> NDArray:
+        from tactile.synthetic import render_gel_frame
+
+        H = np.array([[1.0, 0.0, strain_px / 2.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        return render_gel_frame(self._texture, H, noise_sigma=1.0, jpeg_quality=None, rng=self._rng)
 
 
 @dataclass

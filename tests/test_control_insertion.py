@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 from contracts import ArmContract, TactileSensorContract
-from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
+from control_fakes import (
+    DecodingStrain,
+    FakeArm,
+    FakeTactile,
+    HoleWorld,
+    RenderedTactile,
+    task_frame,
+)
 
 from control.insertion import InsertionConfig, InsertionResult, run_insertion
 from control.safety import StopReason
@@ -61,6 +68,23 @@ def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
         assert getattr(result, name).shape == (n, 6)
     assert np.isnan(result.theta_command[-1]).all()  # the success frame commanded nothing
     assert arm.calls[-1] == "stop"
+
+
+def test_inserts_with_the_real_strain_estimator_on_rendered_gel_images():
+    pytest.importorskip("tactile.strain")
+    world = HoleWorld(x_hole_m=0.0008, depth_m=0.003, seed=3)
+    arm, tactile = FakeArm(world), RenderedTactile(world)
+    with arm, tactile:
+        result = run_insertion(
+            arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0), task_frame()
+        )
+    assert result.reason is StopReason.SUCCESS
+    assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
+    # the tracker's strain follows the world's press (deadband aside) within a pixel
+    truth_px = np.array(tactile.strain_px_sent)
+    pressed = truth_px > 3.5
+    assert pressed.sum() >= 3
+    np.testing.assert_allclose(result.strain_px[pressed], truth_px[pressed], atol=1.0)
 
 
 def test_strain_above_the_limit_aborts_and_backs_off():
