@@ -1,0 +1,234 @@
+"""Convex collision pieces for MuJoCo, and a check that they keep the real clearance.
+
+MuJoCo collides each mesh geom as its convex hull, so a socket needs a convex decomposition.
+Parametric objects and locks carry their pieces by construction. AutoMate and user meshes are
+decomposed with CoACD on both parts (no plug is convex; NOTES.md: threshold 0.02, preprocessing
+off, which keeps the ~0.5 mm radial clearances; 24-35 s per assembly), cached on disk in the
+user cache dir keyed by mesh hash and CoACD parameters; the chamfer is then cut into the pieces
+(models.chamfer) and that result cached as well, keyed by the chamfer too.
+
+``check_clearance`` judges pieces with numpy alone: the assembled held part must not penetrate
+the target beyond a tolerance, the held part shifted sideways at the mouth must, and the axis
+line through the bore must be free.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull
+
+from models.assets import user_cache_dir
+from models.catalogue import InsertionObject
+
+log = logging.getLogger(__name__)
+
+CACHE_VERSION = "1"  # bump when the decomposition or chamfer code changes its output
+
+
+@dataclass(frozen=True)
+class CoacdParams:
+    threshold: float = 0.02  # concavity; 0.05 closes 00346's hole (NOTES.md)
+    preprocess_mode: str = "off"  # "on" inflates volume and closes clearances
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.threshold < 1:
+            raise ValueError(f"CoacdParams.threshold must be in (0, 1), got {self.threshold}")
+        if self.preprocess_mode not in ("off", "on", "auto"):
+            raise ValueError("CoacdParams.preprocess_mode must be 'off', 'on' or 'auto'")
+
+
+@dataclass(frozen=True)
+class CollisionGeometry:
+    """Convex pieces of both parts, assembled frame, metres."""
+
+    held: list[trimesh.Trimesh]
+    target: list[trimesh.Trimesh]
+    source: str  # "construction" or "coacd ... (cached|computed)"
+
+
+def collision_geometry(
+    obj: InsertionObject,
+    *,
+    params: CoacdParams | None = None,
+    cache_dir: Path | None = None,
+) -> CollisionGeometry:
+    """The object's convex pieces: its construction, or CoACD + chamfer (cached)."""
+    if obj.held_pieces and obj.target_pieces:
+        return CollisionGeometry(list(obj.held_pieces), list(obj.target_pieces), "construction")
+    params = params or CoacdParams()
+    cache = (cache_dir or user_cache_dir()) / "collision"
+    key = _key(mesh_hash(obj.held_mesh), mesh_hash(obj.target_mesh), asdict(params), obj.chamfer_mm)
+    hit = (cache / f"{key}.npz").is_file()
+
+    def compute() -> list[trimesh.Trimesh]:
+        from models.chamfer import chamfer_pieces, mesh_edges
+
+        held = decompose(obj.held_mesh, params, cache)
+        target = decompose(obj.target_mesh, params, cache)
+        if obj.chamfer_mm > 0:
+            target_edge, held_edge = mesh_edges(obj)
+            held = chamfer_pieces(held, held_edge, obj.chamfer_mm * 1e-3)
+            target = chamfer_pieces(target, target_edge, obj.chamfer_mm * 1e-3)
+        return [*held, _SEPARATOR, *target]
+
+    pieces = _cached(cache / f"{key}.npz", compute)
+    split = next(i for i, p in enumerate(pieces) if len(p.faces) == 0)
+    source = f"coacd threshold={params.threshold} chamfer_mm={obj.chamfer_mm} "
+    source += "(cached)" if hit else "(computed)"
+    return CollisionGeometry(pieces[:split], pieces[split + 1 :], source)
+
+
+_SEPARATOR = trimesh.Trimesh()  # marks the held/target boundary in one cache file
+
+
+def decompose(mesh: trimesh.Trimesh, params: CoacdParams, cache: Path) -> list[trimesh.Trimesh]:
+    """CoACD convex pieces of ``mesh``, cached by mesh hash and parameters."""
+    path = cache / f"coacd-{_key(mesh_hash(mesh), asdict(params))}.npz"
+
+    def compute() -> list[trimesh.Trimesh]:
+        import coacd
+
+        coacd.set_log_level("error")
+        log.info("CoACD decomposition of a %d-face mesh (tens of seconds)", len(mesh.faces))
+        parts = coacd.run_coacd(
+            coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+            threshold=params.threshold,
+            preprocess_mode=params.preprocess_mode,
+            seed=params.seed,
+        )
+        return [trimesh.convex.convex_hull(np.asarray(v)) for v, _ in parts]
+
+    return _cached(path, compute)
+
+
+def mesh_hash(mesh: trimesh.Trimesh) -> str:
+    digest = hashlib.sha256(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return digest.hexdigest()
+
+
+def _key(*parts: object) -> str:
+    return hashlib.sha256(repr((CACHE_VERSION, *parts)).encode()).hexdigest()[:24]
+
+
+def _cached(path: Path, compute: Callable[[], list[trimesh.Trimesh]]) -> list[trimesh.Trimesh]:
+    """Pieces from ``path`` (npz of v0, f0, v1, f1, ...), else computed and stored there."""
+    if path.is_file():
+        try:
+            with np.load(path) as data:
+                count = len(data.files) // 2
+                return [
+                    trimesh.Trimesh(data[f"v{i}"], data[f"f{i}"], process=False)
+                    for i in range(count)
+                ]
+        except (OSError, ValueError, KeyError) as exc:
+            log.warning("ignoring unreadable cache file %s: %s", path, exc)
+    pieces = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for i, p in enumerate(pieces):
+        arrays[f"v{i}"] = np.asarray(p.vertices, dtype=np.float64).reshape(-1, 3)
+        arrays[f"f{i}"] = np.asarray(p.faces, dtype=np.int64).reshape(-1, 3)
+    partial = path.with_suffix(".tmp.npz")
+    np.savez(partial, **arrays)
+    partial.replace(path)  # atomic: parallel runs never read a half-written file
+    return pieces
+
+
+@dataclass(frozen=True)
+class ClearanceReport:
+    assembled_penetration_m: float  # deepest overlap, held part assembled (want <= tol)
+    offset_penetration_m: float  # shifted sideways and pushed straight in (want > tol)
+    axis_blocked_m: float  # length of the opening's line inside material (want ~0)
+    tolerance_m: float
+
+    @property
+    def ok(self) -> bool:
+        return (
+            self.assembled_penetration_m <= self.tolerance_m
+            and self.offset_penetration_m > self.tolerance_m
+            and self.axis_blocked_m <= self.tolerance_m
+        )
+
+
+def check_clearance(
+    obj: InsertionObject,
+    geometry: CollisionGeometry,
+    *,
+    tolerance_m: float = 1e-4,
+    offset_m: float = 2e-3,
+    path_steps: int = 12,
+) -> ClearanceReport:
+    """Does ``geometry`` keep the real hole? (module docstring).
+
+    The shifted test moves the held part ``offset_m`` along +-x and +-y of the opening and
+    pushes it straight in from the mouth to full depth in ``path_steps`` steps; the report
+    keeps, for the least blocked direction, the deepest overlap met on the way.
+    """
+    T = np.asarray(obj.T_target_opening)
+    x, y, z = T[:3, 0], T[:3, 1], T[:3, 2]
+    held = [_Convex(p) for p in geometry.held]
+    target = [_Convex(p) for p in geometry.target]
+    assembled = _penetration(held, target, np.zeros(3))
+    lifts = np.linspace(obj.depth_m, 0.0, path_steps)
+    offset = min(
+        max(_penetration(held, target, z * lift + d * offset_m) for lift in lifts)
+        for d in (x, -x, y, -y)
+    )
+    # The opening's line: parallel to the axis through the inserted part's material nearest
+    # the axis (the plug's core, a tube key's wall, an inverse assembly's post); the part
+    # with the opening must leave it free over the depth.
+    filler, bored = (target, held) if obj.inverse else (held, target)
+    tip = obj.T_target_tip[:3, 3]
+    points = np.vstack([f.points for f in filler])
+    along = (points - tip) @ z
+    radial = np.linalg.norm((points - tip) - np.outer(along, z), axis=1)
+    engaged = (along > 0) & (along < obj.depth_m)
+    start = points[engaged][np.argmin(radial[engaged])] if engaged.any() else tip
+    start = start - ((start - tip) @ z) * z
+    s = np.linspace(0.2e-3, obj.depth_m - 0.2e-3, 200)
+    line = start + np.outer(s, z)
+    inside = np.zeros(len(s), dtype=bool)
+    for piece in bored:
+        inside |= piece.depth(line) > 0
+    blocked = float(inside.mean() * (s[-1] - s[0]))
+    return ClearanceReport(assembled, offset, blocked, tolerance_m)
+
+
+class _Convex:
+    """A convex piece as half-spaces, with surface samples for overlap tests."""
+
+    def __init__(self, piece: trimesh.Trimesh, samples: int = 300) -> None:
+        hull = ConvexHull(piece.vertices)
+        self.equations = hull.equations  # n . x + d <= 0 inside
+        self.lo, self.hi = piece.bounds
+        self.points = np.vstack([piece.vertices, piece.sample(samples, seed=0)])
+
+    def depth(self, points: NDArray) -> NDArray:
+        """How deep each point lies inside (<= 0: outside)."""
+        out = np.full(len(points), -np.inf)
+        near = ((points >= self.lo - 1e-9) & (points <= self.hi + 1e-9)).all(axis=1)
+        if near.any():
+            out[near] = -(points[near] @ self.equations[:, :3].T + self.equations[:, 3]).max(axis=1)
+        return out
+
+
+def _penetration(held: Sequence[_Convex], target: Sequence[_Convex], shift: NDArray) -> float:
+    """Deepest point of either part inside the other with the held part moved by ``shift``."""
+    deepest = 0.0
+    for h in held:
+        for t in target:
+            if ((h.hi + shift) < t.lo).any() or ((h.lo + shift) > t.hi).any():
+                continue
+            deepest = max(deepest, float(t.depth(h.points + shift).max()))
+            deepest = max(deepest, float(h.depth(t.points - shift).max()))
+    return deepest
