@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from perception.cameras import RgbdCamera, RgbdFrame
+from perception.cameras import CameraNotConnectedError, RgbdCamera, RgbdFrame
 
 # D435 colour stream at 848x480 (typical factory intrinsics; 69 x 42 deg field of view)
 D435_K_848x480 = np.array([[615.0, 0.0, 424.0], [0.0, 615.0, 240.0], [0.0, 0.0, 1.0]])
@@ -66,8 +66,9 @@ def noisy_depth(depth_m: NDArray, config: SimCameraConfig, rng: np.random.Genera
     jump[1:, :] |= vertical
     jump[:-1, :] |= vertical
     holes = jump & (rng.random(depth.shape, dtype=np.float32) < config.edge_hole_prob)
-    if config.depth_quantum_m > 0:
-        depth = np.round(depth / config.depth_quantum_m) * np.float32(config.depth_quantum_m)
+    if config.depth_quantum_m > 0:  # in float64, so a 16-bit PNG round trip is exact
+        steps = np.round(depth.astype(np.float64) / config.depth_quantum_m)
+        depth = (steps * config.depth_quantum_m).astype(np.float32)
     depth[~valid | holes] = 0.0
     return depth
 
@@ -141,7 +142,7 @@ class SimRgbdCamera(RgbdCamera):
     def render_ideal(self) -> tuple[NDArray, NDArray]:
         """Noise-free ``(rgb uint8 (H, W, 3), depth_m float32 (H, W))`` from the current pose."""
         if self._renderer is None:
-            raise ConnectionError("SimRgbdCamera is not connected: call connect() first")
+            raise CameraNotConnectedError("SimRgbdCamera is not connected: call connect() first")
         renderer = self._renderer
         renderer.update_scene(self._data)
         self._place_gl_camera(renderer.scene)

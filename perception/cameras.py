@@ -10,10 +10,20 @@ the twin).
 from __future__ import annotations
 
 import abc
+import json
+import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
-from types import TracebackType
+from pathlib import Path
+from types import ModuleType, TracebackType
 
+import cv2
+import numpy as np
 from numpy.typing import NDArray
+
+from perception.optional import import_optional
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -54,3 +64,260 @@ class RgbdCamera(abc.ABC):
         tb: TracebackType | None,
     ) -> None:
         self.disconnect()
+
+
+class CameraNotConnectedError(ConnectionError):
+    """``read()`` before ``connect()`` (or after ``disconnect()``)."""
+
+
+def check_frame(frame: RgbdFrame) -> None:
+    """Raise ``ValueError`` when a frame breaks the conventions of this module."""
+    rgb, depth = np.asarray(frame.rgb), np.asarray(frame.depth_m)
+    if depth.ndim != 2 or rgb.shape != (*depth.shape, 3):
+        raise ValueError(f"rgb {rgb.shape} and depth {depth.shape} must be (H, W, 3) and (H, W)")
+    if rgb.dtype != np.uint8 or depth.dtype != np.float32:
+        raise ValueError(f"rgb must be uint8 and depth float32, got {rgb.dtype}, {depth.dtype}")
+    if np.shape(frame.K) != (3, 3):
+        raise ValueError(f"K must be 3x3, got {np.shape(frame.K)}")
+
+
+# ---------------------------------------------------------------- RealSense D435(i)
+
+
+@dataclass(frozen=True)
+class RealSenseConfig:
+    width_px: int = 848
+    height_px: int = 480
+    fps: int = 30
+    warmup_frames: int = 30  # dropped after start while auto-exposure settles
+    serial: str | None = None  # a particular device; None = the first found
+
+    def __post_init__(self) -> None:
+        for name in ("width_px", "height_px", "fps"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.warmup_frames < 0:
+            raise ValueError(f"warmup_frames must be >= 0, got {self.warmup_frames}")
+
+
+class RealSenseCamera(RgbdCamera):
+    """Colour and depth aligned to colour from a RealSense (``pip install estac[realsense]``).
+
+    Intrinsics come from the device's colour stream; ``t_s`` is the device timestamp.
+    """
+
+    def __init__(self, config: RealSenseConfig | None = None) -> None:
+        self.config = config or RealSenseConfig()
+        self._rs: ModuleType | None = None
+        self._pipeline = None
+        self._align = None
+        self._depth_scale_m = 0.0
+        self.K: NDArray | None = None
+
+    def connect(self) -> None:
+        if self._pipeline is not None:
+            return
+        rs = import_optional("pyrealsense2", "install it with: pip install 'estac[realsense]'")
+        cfg = self.config
+        stream_config = rs.config()
+        if cfg.serial is not None:
+            stream_config.enable_device(cfg.serial)
+        stream_config.enable_stream(rs.stream.color, cfg.width_px, cfg.height_px, rs.format.rgb8,
+                                    cfg.fps)
+        stream_config.enable_stream(rs.stream.depth, cfg.width_px, cfg.height_px, rs.format.z16,
+                                    cfg.fps)
+        pipeline = rs.pipeline()
+        try:
+            profile = pipeline.start(stream_config)
+        except RuntimeError as exc:
+            raise ConnectionError(f"cannot start the RealSense camera: {exc}") from exc
+        self._depth_scale_m = float(profile.get_device().first_depth_sensor().get_depth_scale())
+        intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+        self.K = np.array([[intr.fx, 0.0, intr.ppx], [0.0, intr.fy, intr.ppy], [0.0, 0.0, 1.0]])
+        self._rs, self._pipeline, self._align = rs, pipeline, rs.align(rs.stream.color)
+        try:
+            for _ in range(cfg.warmup_frames):
+                pipeline.wait_for_frames(5000)
+        except RuntimeError as exc:
+            self.disconnect()
+            raise ConnectionError(f"the RealSense camera sends no frames: {exc}") from exc
+        log.info("RealSense started: %dx%d, depth unit %.5f m", cfg.width_px, cfg.height_px,
+                 self._depth_scale_m)
+
+    @property
+    def is_connected(self) -> bool:
+        return self._pipeline is not None
+
+    def read(self, timeout_s: float = 1.0) -> RgbdFrame:
+        if self._pipeline is None or self._align is None or self.K is None:
+            raise CameraNotConnectedError("RealSenseCamera is not connected: call connect()")
+        try:
+            frames = self._pipeline.wait_for_frames(max(1, int(timeout_s * 1000)))
+        except RuntimeError as exc:
+            raise TimeoutError(f"no RealSense frame within {timeout_s} s: {exc}") from exc
+        aligned = self._align.process(frames)
+        rgb = np.array(aligned.get_color_frame().get_data(), dtype=np.uint8)
+        depth_raw = np.asarray(aligned.get_depth_frame().get_data())
+        depth_m = depth_raw.astype(np.float32) * np.float32(self._depth_scale_m)
+        return RgbdFrame(t_s=frames.get_timestamp() / 1000.0, rgb=rgb, depth_m=depth_m,
+                         K=self.K.copy())
+
+    def disconnect(self) -> None:
+        if self._pipeline is not None:
+            try:
+                self._pipeline.stop()
+            finally:
+                self._pipeline = None
+                self._align = None
+
+
+# ---------------------------------------------------------------- BOP folders
+
+
+def _bop_obj_id(object_id: str) -> int | str:
+    """BOP uses integer object ids; AutoMate ids are numeric strings ("00015" -> 15)."""
+    return int(object_id) if object_id.isdigit() else object_id
+
+
+def _write_png(path: Path, image: NDArray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"cannot write {path}")
+
+
+def write_bop_folder(
+    folder: str | Path,
+    frames: Sequence[RgbdFrame],
+    T_cam_obj: Sequence[NDArray] | None = None,
+    object_id: str = "0",
+    depth_scale_mm: float = 0.1,
+) -> Path:
+    """Write frames as one BOP scene: ``rgb/``, ``depth/`` (uint16 PNG), ``scene_camera.json``.
+
+    Depth is stored as ``depth_mm / depth_scale_mm`` (BOP's convention); 0.1 mm units keep
+    the D435's 1 mm steps exact up to 6.5 m. With ``T_cam_obj`` (one pose per frame, metres)
+    ``scene_gt.json`` holds ``cam_R_m2c`` and ``cam_t_m2c`` (millimetres) for ``object_id``.
+    The frame's own time is kept in ``scene_camera.json`` under ``estac_t_s``.
+    """
+    if depth_scale_mm <= 0:
+        raise ValueError(f"depth_scale_mm must be positive, got {depth_scale_mm}")
+    if T_cam_obj is not None and len(T_cam_obj) != len(frames):
+        raise ValueError(f"{len(T_cam_obj)} poses for {len(frames)} frames")
+    folder = Path(folder)
+    (folder / "rgb").mkdir(parents=True, exist_ok=True)
+    (folder / "depth").mkdir(exist_ok=True)
+    scene_camera, scene_gt = {}, {}
+    for index, frame in enumerate(frames):
+        check_frame(frame)
+        units = np.round(np.asarray(frame.depth_m, dtype=np.float64) * 1000.0 / depth_scale_mm)
+        if units.max(initial=0) > np.iinfo(np.uint16).max:
+            limit_m = np.iinfo(np.uint16).max * depth_scale_mm / 1000.0
+            raise ValueError(f"depth beyond {limit_m:.1f} m: raise depth_scale_mm")
+        name = f"{index:06d}.png"
+        _write_png(folder / "rgb" / name, cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+        _write_png(folder / "depth" / name, units.astype(np.uint16))
+        scene_camera[str(index)] = {
+            "cam_K": np.asarray(frame.K, dtype=float).ravel().tolist(),
+            "depth_scale": depth_scale_mm,
+            "estac_t_s": frame.t_s,
+        }
+        if T_cam_obj is not None:
+            T = np.asarray(T_cam_obj[index], dtype=float)
+            scene_gt[str(index)] = [{
+                "cam_R_m2c": T[:3, :3].ravel().tolist(),
+                "cam_t_m2c": (T[:3, 3] * 1000.0).tolist(),
+                "obj_id": _bop_obj_id(object_id),
+            }]
+    (folder / "scene_camera.json").write_text(json.dumps(scene_camera, indent=1))
+    if T_cam_obj is not None:
+        (folder / "scene_gt.json").write_text(json.dumps(scene_gt, indent=1))
+    return folder
+
+
+class ReplayCamera(RgbdCamera):
+    """Frames of a BOP scene folder, in order (``write_bop_folder`` writes them).
+
+    ``read()`` raises ``ReplayFinished`` after the last frame (``loop=True`` starts over).
+    ``ground_truth(frame_id)`` gives ``{obj_id: T_cam_obj}`` from ``scene_gt.json`` if present.
+    """
+
+    def __init__(self, folder: str | Path, loop: bool = False) -> None:
+        self.folder = Path(folder)
+        self.loop = loop
+        self._camera: dict[str, dict] | None = None
+        self._gt: dict[str, list[dict]] = {}
+        self._ids: list[str] = []
+        self._next = 0
+        self.last_frame_id: str | None = None
+
+    def connect(self) -> None:
+        camera_file = self.folder / "scene_camera.json"
+        if not camera_file.is_file():
+            raise FileNotFoundError(f"{self.folder} is not a BOP scene: no scene_camera.json")
+        try:
+            camera = json.loads(camera_file.read_text())
+            gt_file = self.folder / "scene_gt.json"
+            self._gt = json.loads(gt_file.read_text()) if gt_file.is_file() else {}
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{self.folder}: malformed JSON: {exc}") from exc
+        self._ids = sorted(camera, key=int)
+        if not self._ids:
+            raise ValueError(f"{camera_file} lists no frames")
+        self._camera, self._next = camera, 0
+
+    @property
+    def is_connected(self) -> bool:
+        return self._camera is not None
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def _image(self, kind: str, frame_id: str) -> NDArray:
+        for suffix in (".png", ".jpg", ".tif"):
+            path = self.folder / kind / f"{int(frame_id):06d}{suffix}"
+            if path.is_file():
+                image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+                if image is None:
+                    raise OSError(f"cannot read {path}")
+                return image
+        raise FileNotFoundError(f"{self.folder / kind}: no image for frame {frame_id}")
+
+    def read(self, timeout_s: float = 1.0) -> RgbdFrame:
+        if self._camera is None:
+            raise CameraNotConnectedError("ReplayCamera is not connected: call connect()")
+        if self._next >= len(self._ids):
+            if not self.loop:
+                raise ReplayFinished(f"{self.folder}: all {len(self._ids)} frames replayed")
+            self._next = 0
+        frame_id = self._ids[self._next]
+        self._next += 1
+        entry = self._camera[frame_id]
+        bgr = self._image("rgb", frame_id)
+        rgb = cv2.cvtColor(bgr if bgr.ndim == 3 else cv2.cvtColor(bgr, cv2.COLOR_GRAY2BGR),
+                           cv2.COLOR_BGR2RGB)
+        depth_raw = self._image("depth", frame_id)
+        scale_m = float(entry.get("depth_scale", 1.0)) / 1000.0
+        depth_m = (depth_raw.astype(np.float64) * scale_m).astype(np.float32)
+        self.last_frame_id = frame_id
+        return RgbdFrame(
+            t_s=float(entry.get("estac_t_s", int(frame_id))),
+            rgb=rgb,
+            depth_m=depth_m,
+            K=np.asarray(entry["cam_K"], dtype=float).reshape(3, 3),
+        )
+
+    def ground_truth(self, frame_id: str) -> dict[str, NDArray]:
+        """``{str(obj_id): T_cam_obj}`` (metres) of one frame; empty without scene_gt.json."""
+        poses = {}
+        for entry in self._gt.get(frame_id, []):
+            T = np.eye(4)
+            T[:3, :3] = np.asarray(entry["cam_R_m2c"], dtype=float).reshape(3, 3)
+            T[:3, 3] = np.asarray(entry["cam_t_m2c"], dtype=float) / 1000.0
+            poses[str(entry["obj_id"])] = T
+        return poses
+
+    def disconnect(self) -> None:
+        self._camera = None
+
+
+class ReplayFinished(TimeoutError):
+    """A replay has no more frames."""

@@ -125,3 +125,31 @@ def mean_std_abs(values: NDArray) -> tuple[float, float]:
     if absolute.size == 0:
         raise ValueError("no values to summarise")
     return float(absolute.mean()), float(absolute.std())
+
+
+def detect_symmetry(
+    points_obj: NDArray,
+    T_obj_opening: NDArray,
+    tolerance_m: float,
+    orders: tuple[int, ...] = (8, 6, 4, 3, 2),
+) -> Symmetry:
+    """The rotational symmetry of a sampled surface about the opening's z axis.
+
+    ``points_obj`` (N, 3) are surface samples in the object frame. A rotation by 2 pi / n is a
+    symmetry when every rotated point lies within ``tolerance_m`` (mean) of the surface;
+    continuous (order 0) when several irrational-ish angles all pass. The highest order that
+    passes wins; 1 when none does.
+    """
+    points_open = (np.asarray(points_obj) - T_obj_opening[:3, 3]) @ T_obj_opening[:3, :3]
+    tree = cKDTree(points_open)
+
+    def maps_onto_itself(angle_rad: float) -> bool:
+        distances, _ = tree.query(points_open @ _rot_z(angle_rad).T)
+        return float(np.mean(distances)) <= tolerance_m
+
+    if all(maps_onto_itself(np.radians(a)) for a in (17.0, 33.0, 71.0, 137.0)):
+        return Symmetry(0)
+    for order in orders:
+        if maps_onto_itself(2.0 * np.pi / order):
+            return Symmetry(order)
+    return Symmetry(1)
