@@ -3,6 +3,8 @@ real against a host with nothing listening."""
 
 from __future__ import annotations
 
+import argparse
+import os
 import socket
 import time
 
@@ -10,7 +12,7 @@ import numpy as np
 import pytest
 from contracts import ArmContract
 
-from control.ur10 import UR10Arm, UR10Config
+from control.ur10 import UR10Arm, UR10Config, add_arguments, config_from_args
 
 TCP_OFFSET = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
 START_POSE = [0.45, -0.2, 0.3, 0.0, 3.14, 0.0]
@@ -164,3 +166,25 @@ def test_unreachable_host_is_one_clear_connection_error():
         arm.connect()
     assert time.perf_counter() - start < 5.0
     assert not arm.is_connected
+
+
+def test_config_from_the_command_line():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(
+        ["--robot-host", "10.0.0.7", "--tcp-offset", "0", "0", "0.2", "0", "0", "0"]
+    )
+    assert config_from_args(args) == UR10Config(host="10.0.0.7", tcp_offset=(0, 0, 0.2, 0, 0, 0))
+    with pytest.raises(ValueError, match="--robot-host"):
+        config_from_args(parser.parse_args([]))
+
+
+@pytest.mark.hardware
+def test_reads_the_pose_of_a_real_ur10():
+    """Opt-in (-m hardware) with ESTAC_UR_HOST set; connects and reads, never moves."""
+    host = os.environ.get("ESTAC_UR_HOST")
+    if not host:
+        pytest.skip("set ESTAC_UR_HOST to the robot's address")
+    with UR10Arm(UR10Config(host=host)) as arm:
+        pose = arm.tcp_pose()
+    assert pose.shape == (6,) and np.all(np.isfinite(pose))
