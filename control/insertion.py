@@ -159,6 +159,7 @@ class IterationSample:
     objective: float
     theta_hat: NDArray  # (6,)
     theta_command: NDArray  # (6,) command the envelope allowed; NaN when it stopped
+    clamped: bool  # the envelope limited the ESC's command (arena or step limit)
     highpass: float  # ESC high-passed objective
     lowpass: NDArray  # (6,) ESC low-passed demodulated objective
 
@@ -176,6 +177,7 @@ class InsertionResult:
     objective: NDArray  # (N,)
     theta_hat: NDArray  # (N, 6)
     theta_command: NDArray  # (N, 6)
+    clamped: NDArray  # (N,) bool
     highpass: NDArray  # (N,)
     lowpass: NDArray  # (N, 6)
 
@@ -202,6 +204,7 @@ class InsertionResult:
         }
         for name in ("theta_measured", "theta_hat", "theta_command", "lowpass"):
             columns[name] = columns[name].reshape(-1, 6)
+        columns["clamped"] = columns["clamped"].astype(bool)
         return cls(reason=reason, backed_off=backed_off, **columns)
 
 
@@ -245,7 +248,7 @@ def run_insertion(
             value = float(
                 objective(seen.insertion_error_m, seen.strain_px, config.esc.strain_weight_m_per_px)
             )
-            command = np.full(6, np.nan)
+            command, clamped = np.full(6, np.nan), False
             if not math.isfinite(value):
                 reason = guarded.halt(StopReason.NON_FINITE).reason
             elif is_inserted(seen.insertion_error_m, config.success_tolerance_m):
@@ -257,14 +260,14 @@ def run_insertion(
                     esc.update(t_pending_s, value)
                 verdict = guarded.servo(esc.command(t_s), seen.strain_px, seen.age_s)
                 if verdict.allowed:
-                    command = verdict.theta
+                    command, clamped = verdict.theta, verdict.clamped
                     t_pending_s = t_s
                 else:
                     reason = verdict.reason
             state = esc.state
             record = IterationSample(
                 t_s, seen.strain_px, seen.theta_measured, seen.insertion_error_m, value,
-                state.theta_hat, command, state.highpass, state.lowpass,
+                state.theta_hat, command, clamped, state.highpass, state.lowpass,
             )  # fmt: skip
             samples.append(record)
             if callback is not None and callback(record) is False and reason is None:

@@ -17,7 +17,7 @@ from control_fakes import (
 )
 
 from control.insertion import InsertionConfig, InsertionResult, run_insertion
-from control.safety import StopReason
+from control.safety import SafetyConfig, StopReason
 
 pytest.importorskip("tactile.tracker")  # the loop recognises tracking loss by its exception
 
@@ -67,6 +67,7 @@ def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
     for name in ("theta_hat", "theta_command", "theta_measured", "lowpass"):
         assert getattr(result, name).shape == (n, 6)
     assert np.isnan(result.theta_command[-1]).all()  # the success frame commanded nothing
+    assert result.clamped.dtype == bool and not result.clamped.all()
     assert arm.calls[-1] == "stop"
 
 
@@ -186,6 +187,15 @@ def test_an_error_inside_the_loop_still_stops_the_arm():
             strain_factory=DecodingStrain,
         )  # fmt: skip
     assert arm.calls[-1] == "stop"
+
+
+def test_commands_limited_by_the_envelope_are_flagged_and_respected():
+    world = HoleWorld()
+    safety = SafetyConfig(max_step_m=0.00005)  # slower than the y dither moves
+    result, _ = run(world, safety=safety, timeout_s=5.0)
+    steps = np.abs(np.diff(result.theta_command[:-1, :3], axis=0))
+    assert not result.clamped[0] and result.clamped[1:-1].mean() > 0.5  # the first is the start
+    assert np.all(steps <= safety.max_step_m + 1e-12)
 
 
 @pytest.mark.parametrize(("field", "value"), [("depth_m", 0.0), ("timeout_s", math.inf)])
