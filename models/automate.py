@@ -22,15 +22,13 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET
-from models.catalogue import Grasp, InsertionObject, Symmetry, load_mesh_m
+from models.catalogue import GEL_HALF_SIZE_M, Grasp, InsertionObject, Symmetry, load_mesh_m
 
 log = logging.getLogger(__name__)
 
 SAMPLES = 40_000  # surface samples per part for the measurements
 INTERFACE_M = 1.2e-3  # held surface this close to the target counts as a fitting wall
 FOOTPRINT_MARGIN_M = 1e-3
-PAD_BELOW_TOP_M = 0.008  # pad centre this far below the held part's top (or its middle)
-PAD_BAND_M = 0.004  # half height of the band whose width the pads grip
 
 
 def load_assembly(root: Path, object_id: str, *, chamfer_mm: float = 0.0) -> InsertionObject:
@@ -140,19 +138,28 @@ def material_fraction(mesh: trimesh.Trimesh, xy: NDArray, z0: float, z1: float) 
 
 
 def grasp_near_top(held_pts: NDArray, axis_xy: NDArray) -> Grasp:
-    """Pads across the held part's thinner horizontal direction, near its top.
+    """Pads across the held part's thinner horizontal direction, covering its top.
 
-    The band ``PAD_BELOW_TOP_M`` below the top (or the middle of a short part) is gripped across
-    x or y, whichever is narrower there (a key's thickness); the pad normal points along +x/+y.
+    The gel patch (``GEL_HALF_SIZE_M``, its y up the part) is centred on the axis with its top
+    edge at the part's top (or on the middle of a short part); the pads close along x or y,
+    whichever is narrower within the patch, until they touch the part.
     """
+    half_x, half_y = GEL_HALF_SIZE_M
     z_low, z_top = held_pts[:, 2].min(), held_pts[:, 2].max()
-    z_pad = max(0.5 * (z_low + z_top), z_top - PAD_BELOW_TOP_M)
-    band = held_pts[np.abs(held_pts[:, 2] - z_pad) < PAD_BAND_M]
-    extent = np.ptp(band[:, :2], axis=0)
-    normal_axis = int(np.argmin(extent))
+    z_pad = max(0.5 * (z_low + z_top), z_top - half_y)
+    rows = held_pts[np.abs(held_pts[:, 2] - z_pad) < half_y]
+    best: tuple[float, int, NDArray] | None = None
+    for normal_axis in (0, 1):
+        other = 1 - normal_axis
+        patch = rows[np.abs(rows[:, other] - axis_xy[other]) < half_x]
+        if len(patch) and (best is None or np.ptp(patch[:, normal_axis]) < best[0]):
+            best = (float(np.ptp(patch[:, normal_axis])), normal_axis, patch)
+    if best is None:
+        raise ValueError("no held part surface where the pads would grip")
+    width, normal_axis, patch = best
     centre = np.array([axis_xy[0], axis_xy[1], z_pad])
-    centre[normal_axis] = 0.5 * (band[:, normal_axis].min() + band[:, normal_axis].max())
-    return grasp_frame(centre, normal_axis, float(extent[normal_axis]))
+    centre[normal_axis] = 0.5 * (patch[:, normal_axis].min() + patch[:, normal_axis].max())
+    return grasp_frame(centre, normal_axis, width)
 
 
 def grasp_frame(centre_m: NDArray, normal_axis: int, grip_width_m: float) -> Grasp:
@@ -162,4 +169,4 @@ def grasp_frame(centre_m: NDArray, normal_axis: int, grip_width_m: float) -> Gra
     T = np.eye(4)
     T[:3, :3] = np.column_stack([np.cross(y_pad, z_pad), y_pad, z_pad])
     T[:3, 3] = centre_m
-    return Grasp(T_held_pad=T, grip_width_m=max(grip_width_m, 1e-3))
+    return Grasp(T_held_pad=T, grip_width_m=max(grip_width_m, 1e-3), half_size_m=GEL_HALF_SIZE_M)

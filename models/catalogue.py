@@ -39,6 +39,7 @@ LOCK_IDS = ("L1", "L2", "L3", "L4")
 PAPER_CHAMFER_MM = 0.707  # the paper's chamfer on the contacting edges ("Ours")
 STAND_IN = "stand-in"  # marker in geometry_source and name of parametric stand-ins
 ASSETS_ENV = "ESTAC_ASSETS"
+GEL_HALF_SIZE_M = (0.009, 0.0075)  # GelSight Mini gel patch half extents (pad x, y)
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class Grasp:
 
     T_held_pad: NDArray  # (4, 4)
     grip_width_m: float  # distance between the two pad surfaces (the head's thickness)
-    half_size_m: tuple[float, float] = (0.009, 0.0075)  # GelSight Mini gel patch, x and y
+    half_size_m: tuple[float, float] = GEL_HALF_SIZE_M
 
     def __post_init__(self) -> None:
         if np.shape(self.T_held_pad) != (4, 4):

@@ -178,10 +178,10 @@ def check_clearance(
     x, y, z = T[:3, 0], T[:3, 1], T[:3, 2]
     held = [_Convex(p) for p in geometry.held]
     target = [_Convex(p) for p in geometry.target]
-    assembled = _penetration(held, target, np.zeros(3))
+    assembled = _penetration(held, target, np.eye(4))
     lifts = np.linspace(obj.depth_m, 0.0, path_steps)
     offset = min(
-        max(_penetration(held, target, z * lift + d * offset_m) for lift in lifts)
+        max(_penetration(held, target, _translation(z * lift + d * offset_m)) for lift in lifts)
         for d in (x, -x, y, -y)
     )
     # The opening's line: parallel to the axis through the inserted part's material nearest
@@ -222,13 +222,30 @@ class _Convex:
         return out
 
 
-def _penetration(held: Sequence[_Convex], target: Sequence[_Convex], shift: NDArray) -> float:
-    """Deepest point of either part inside the other with the held part moved by ``shift``."""
+def penetration_m(geometry: CollisionGeometry, T_moved: NDArray) -> float:
+    """Deepest overlap of the held pieces, moved by the rigid ``T_moved`` (4, 4) in the
+    assembled frame, with the target pieces."""
+    held = [_Convex(p) for p in geometry.held]
+    target = [_Convex(p) for p in geometry.target]
+    return _penetration(held, target, T_moved)
+
+
+def _translation(shift: NDArray) -> NDArray:
+    T = np.eye(4)
+    T[:3, 3] = shift
+    return T
+
+
+def _penetration(held: Sequence[_Convex], target: Sequence[_Convex], T_moved: NDArray) -> float:
+    """Deepest point of either part inside the other with the held part moved by ``T_moved``."""
+    R, t = T_moved[:3, :3], T_moved[:3, 3]
     deepest = 0.0
     for h in held:
-        for t in target:
-            if ((h.hi + shift) < t.lo).any() or ((h.lo + shift) > t.hi).any():
+        moved = h.points @ R.T + t
+        lo, hi = moved.min(axis=0), moved.max(axis=0)
+        for g in target:
+            if (hi < g.lo).any() or (lo > g.hi).any():
                 continue
-            deepest = max(deepest, float(t.depth(h.points + shift).max()))
-            deepest = max(deepest, float(h.depth(t.points - shift).max()))
+            deepest = max(deepest, float(g.depth(moved).max()))
+            deepest = max(deepest, float(h.depth((g.points - t) @ R).max()))
     return deepest
