@@ -98,7 +98,7 @@ def reduction_factor(source_size: tuple[int, int], output_size: tuple[int, int])
 
 def is_jpeg_buffer(data: NDArray) -> bool:
     """Whether ``data`` is an undecoded JPEG buffer (a 1-D or 1-row uint8 array from SOI)."""
-    return (
+    return bool(
         data.dtype == np.uint8
         and (data.ndim == 1 or (data.ndim == 2 and data.shape[0] == 1))
         and data.size > 2

@@ -7,11 +7,13 @@ coarse to fine on an image pyramid so that inter-frame corner motions of several
 recovered.
 
 Why it is fast: everything that depends only on the template is computed once per pyramid
-level in ``reset`` -- the steepest-descent images, the inverse Gauss-Newton Hessian and their
-product, stacked with two extra rows that measure the frame's gain against the template and
-its mean. An iteration is then one ``cv2.warpPerspective`` of the patch region and one
-(10 x N) float32 matrix-vector product. LED gain and bias are removed by a least-squares fit of
-the warped patch to the template at each iteration (folded into the same product).
+level in ``reset``: the steepest-descent images times the inverse Gauss-Newton Hessian, with
+the solve rows made zero-mean (so the frame's bias drops out) and stacked with the centred
+template (so the same product measures the frame's gain). An iteration is then one
+``cv2.warpPerspective`` of the patch region and one single-threaded (9 x N) float32 product;
+LED gain and bias drift are thus removed at every iteration at no extra cost. Each level
+keeps its own estimate and passes only the inter-frame motion down, and an update stops as
+soon as the next correction is predicted below the tolerance: about 2 iterations per level.
 
 Convention: the state ``H`` maps template pixel coordinates to frame pixel coordinates (a
 template point ``p`` appears at ``H p`` in the frame); the corners reported are ``H`` applied
@@ -31,6 +33,9 @@ from numpy.typing import NDArray
 log = logging.getLogger(__name__)
 
 _EYE3 = np.eye(3)
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+SKIP_LEVEL_BELOW_PX = 1.0  # inter-frame motion (full-resolution px) below which only the
+# coarsest and the finest level run
 COARSE_TOLERANCE_PX = 0.2  # full-resolution px; a coarse level only seeds the next
 
 
@@ -68,6 +73,19 @@ def homography_from_corners(corners0: NDArray, corners: NDArray) -> NDArray[np.f
         A[2 * i + 1] = [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]
     h = np.linalg.solve(A, dst.ravel())
     return np.append(h, 1.0).reshape(3, 3)
+
+
+def _inverse3(m: NDArray) -> NDArray[np.float64]:
+    """Inverse of a 3x3 matrix by its adjugate (np.linalg.inv costs ~10x more at this size)."""
+    a, b, c, d, e, f, g, h, i = m.ravel().tolist()
+    cof_a, cof_b, cof_c = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * cof_a + b * cof_b + c * cof_c
+    adjugate = [
+        [cof_a, c * h - b * i, b * f - c * e],
+        [cof_b, a * i - c * g, c * d - a * f],
+        [cof_c, b * g - a * h, a * e - b * d],
+    ]
+    return np.array(adjugate) / det
 
 
 def corner_jacobian(
@@ -201,12 +219,17 @@ class HomographyTracker:
         # Each level keeps its own last estimate: a coarse level's fixed point is biased by
         # aliasing (up to ~0.2 px), so it passes down only the inter-frame motion it saw,
         # not its absolute estimate -- the finer level then starts within ~0.01 px.
+        # Intermediate levels are skipped when the coarsest one saw little motion: the full
+        # resolution converges from there on its own (it does from ~10 px on a gel texture).
         estimates = list(self._H_levels)
         motion = np.eye(3)
         for k in range(self.levels - 1, -1, -1):
             start = motion @ self._H_levels[k]
+            if 0 < k < self.levels - 1 and self._motion_px(motion) < SKIP_LEVEL_BELOW_PX:
+                estimates[k] = start
+                continue
             estimates[k] = self._register_level(self._levels[k], pyramid[k], start, final=k == 0)
-            motion = estimates[k] @ np.linalg.inv(self._H_levels[k])
+            motion = estimates[k] @ _inverse3(self._H_levels[k])
         corners = apply_homography(estimates[0], self._corners0)
         self._check_plausible(corners)
         self._H_levels = estimates
@@ -287,7 +310,7 @@ class HomographyTracker:
         # Coarse levels only need to land in the next level's basin of convergence.
         tolerance = (self.tolerance_px if final else COARSE_TOLERANCE_PX) * level.scale
         diverged = 4.0 * max(self._shape) * level.scale
-        step = math.inf
+        step = 0.0  # no previous update: the first one cannot predict convergence
         for _ in range(self.max_iterations):
             warped = cv2.warpPerspective(
                 image,
@@ -303,14 +326,18 @@ class HomographyTracker:
             dp = sums[:8] / gain - level.solve_template
             # Compose with the inverse of the incremental warp I + D. A truncated series
             # (I - D + D^2) has the same fixed point (D = 0) and saves a 3x3 inversion.
-            D = np.append(level.corner_to_h @ dp, 0.0).reshape(3, 3)
+            D = np.zeros(9)
+            D[:8] = level.corner_to_h @ dp
+            D = D.reshape(3, 3)
             H = H @ (_EYE3 - D + D @ D)
-            step = math.sqrt(float(np.max(dp[0::2] ** 2 + dp[1::2] ** 2)))
+            previous, step = step, math.sqrt(float(np.max(dp[0::2] ** 2 + dp[1::2] ** 2)))
             if not (gain > 1e-3 and step < diverged):  # also catches NaN
                 raise TrackingLost(
                     f"tracking lost: the update diverged (gain {gain:.3g}, step {step:.3g})"
                 )
-            if step < tolerance:
+            # Converged when this update, or the next one predicted from the contraction
+            # seen so far (linear convergence: next ~ step * step / previous), is small.
+            if step < tolerance or step * step < tolerance * previous:
                 break
         if final:
             if step > 0.1:
@@ -335,6 +362,11 @@ class HomographyTracker:
                 f"{self.min_correlation}"
             )
 
+    def _motion_px(self, motion: NDArray) -> float:
+        """Largest displacement of a patch corner under the 3x3 ``motion``, px."""
+        moved = apply_homography(motion, self._corners0)
+        return float(np.max(np.abs(moved - self._corners0)))
+
     def _check_plausible(self, corners: NDArray) -> None:
         rows, cols = self._shape
         if not np.all(np.isfinite(corners)):
@@ -343,10 +375,8 @@ class HomographyTracker:
             corners > np.array([cols, rows]) + 0.5 * self._corners0[0]
         ):
             raise TrackingLost("tracking lost: the patch left the image")
-        edges = np.roll(corners, -1, axis=0) - corners
-        turns = (
-            edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1]
-            - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
-        )
+        edges = corners[_NEXT_CORNER] - corners
+        following = edges[_NEXT_CORNER]
+        turns = edges[:, 0] * following[:, 1] - edges[:, 1] * following[:, 0]
         if not np.all(turns > 0):
             raise TrackingLost("tracking lost: the patch folded over")

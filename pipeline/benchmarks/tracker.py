@@ -67,15 +67,18 @@ def _rmse_px(corners: NDArray, truth: NDArray) -> float:
 
 
 def _race(frames: list[SyntheticFrame]) -> dict[str, NDArray]:
-    """Run both trackers over ``frames[1:]``; per-frame seconds and corner RMSE px."""
+    """Run both trackers over ``frames[1:]``: per-frame wall and CPU seconds, corner RMSE px."""
     ours = HomographyTracker(frames[0].image)
     ecc = _EccTracker(frames[0].image, ours.corners0)
-    results: dict[str, list[float]] = {"ours_s": [], "ecc_s": [], "ours_px": [], "ecc_px": []}
+    results: dict[str, list[float]] = {
+        f"{name}_{figure}": [] for name in ("ours", "ecc") for figure in ("s", "cpu_s", "px")
+    }
     for frame in frames[1:]:
         for name, tracker in (("ours", ours), ("ecc", ecc)):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.thread_time()
             corners = tracker.update(frame.image)
             results[f"{name}_s"].append(time.perf_counter() - start)
+            results[f"{name}_cpu_s"].append(time.thread_time() - start_cpu)
             results[f"{name}_px"].append(_rmse_px(corners, frame.corners_px))
     return {key: np.asarray(values) for key, values in results.items()}
 
@@ -113,6 +116,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "ecc_ms_median": float(np.median(ecc_ms)),
         "ecc_ms_p90": float(np.percentile(ecc_ms, 90)),
         "speedup_vs_ecc": float(np.median(ecc_ms) / np.median(ours_ms)),
+        # CPU time of the calling thread: what the figures above read on an idle machine
+        "ours_cpu_ms_median": 1e3 * float(np.median(noisy["ours_cpu_s"])),
+        "ecc_cpu_ms_median": 1e3 * float(np.median(noisy["ecc_cpu_s"])),
         "ours_rmse_px_median": float(np.median(noisy["ours_px"])),
         "ecc_rmse_px_median": float(np.median(noisy["ecc_px"])),
         "ours_rmse_px_max": float(np.max(noisy["ours_px"])),
