@@ -186,6 +186,15 @@ class TaskFrame:
         return cls(T_base_task, invert(T_base_task) @ ur_pose_to_matrix(tcp0_pose))
 
     @classmethod
+    def from_opening(cls, T_base_opening: NDArray, tcp0_pose: NDArray) -> TaskFrame:
+        """The task frame of an insertion into ``T_base_opening`` from the start ``tcp0_pose``.
+
+        Origin at the start tip, +y = -z of the opening (``task_pose_from_opening``).
+        """
+        tcp0_pose = _check_shape("tcp0_pose", tcp0_pose, (6,))
+        return cls.at_start(task_pose_from_opening(T_base_opening, tcp0_pose[:3]), tcp0_pose)
+
+    @classmethod
     def from_start_pose(cls, tcp0_pose: NDArray, insertion_axis_base: NDArray) -> TaskFrame:
         """A task frame at the start TCP, +y along ``insertion_axis_base`` (3,), base frame.
 

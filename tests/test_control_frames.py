@@ -91,7 +91,7 @@ def test_task_frame_from_an_opening_inserts_along_minus_z_of_the_opening():
     tip = np.array([0.6, 0.1, 0.06])
     np.testing.assert_allclose(task_pose_from_opening(T_base_opening, tip)[:3, 3], tip)
     start = matrix_to_ur_pose(transform(R_base_opening, tip))
-    frame = TaskFrame.at_start(task_pose_from_opening(T_base_opening, tip), start)
+    frame = TaskFrame.from_opening(T_base_opening, start)
     deeper = frame.tcp_pose(np.array([0.0, 0.002, 0.0, 0.0, 0.0, 0.0]))
     np.testing.assert_allclose(deeper[:3] - tip, -0.002 * R_base_opening[:, 2], atol=1e-12)
 

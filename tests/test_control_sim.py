@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.frames import TaskFrame, task_pose_from_opening
+from control.frames import TaskFrame
 from control.insertion import InsertionConfig, run_insertion
 from control.safety import StopReason
 
@@ -27,8 +27,7 @@ def test_wiggles_an_offset_chamfered_pin_into_its_block():
     start = world.ground_truth()
     arm, gel = SimArm(world), SimGelSight(world)
     with arm, gel:
-        tcp0 = arm.tcp_pose()
-        frame = TaskFrame.at_start(task_pose_from_opening(world.T_world_opening, tcp0[:3]), tcp0)
+        frame = TaskFrame.from_opening(world.T_world_opening, arm.tcp_pose())
         result = run_insertion(arm, gel, InsertionConfig(obj.depth_m, timeout_s=25.0), frame)
     end = world.ground_truth()
     assert result.reason is StopReason.TIMEOUT  # no safety stop on the way
