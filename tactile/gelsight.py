@@ -117,6 +117,8 @@ def decode_frame(data: NDArray, output_size: tuple[int, int], reduction: int = 1
         image = cv2.imdecode(data.reshape(-1), _REDUCED_GREY_FLAGS[reduction])
         if image is None:
             raise RuntimeError("GelSight Mini: corrupt JPEG frame")
+    elif data.ndim == 1 or data.shape[0] == 1:
+        raise RuntimeError("GelSight Mini: the backend delivered an undecodable buffer")
     elif data.ndim == 3 and data.shape[2] == 3:
         image = cv2.cvtColor(data, cv2.COLOR_BGR2GRAY)
     elif data.ndim == 2:
@@ -126,6 +128,11 @@ def decode_frame(data: NDArray, output_size: tuple[int, int], reduction: int = 1
     if (image.shape[1], image.shape[0]) != output_size:
         image = cv2.resize(image, output_size, interpolation=cv2.INTER_AREA)
     return image
+
+
+def _fourcc(cap: cv2.VideoCapture) -> str:
+    code = int(cap.get(cv2.CAP_PROP_FOURCC))
+    return code.to_bytes(4, "little").decode("ascii", errors="replace").upper()
 
 
 @dataclass(frozen=True)
@@ -263,7 +270,8 @@ class GelSightMini(TactileSensor):
         """Set the stream up, read the first frame, pick the decode path; return the frame."""
         cfg = self.config
         if source.is_file:
-            cap.set(cv2.CAP_PROP_FORMAT, -1)  # FFMPEG: hand out the undecoded packets
+            if _fourcc(cap) == "MJPG":  # packets of other codecs are not images
+                cap.set(cv2.CAP_PROP_FORMAT, -1)  # FFMPEG: hand out the undecoded packets
         else:
             cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*cfg.fourcc))
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.capture_width_px)

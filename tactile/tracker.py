@@ -15,6 +15,9 @@ LED gain and bias drift are thus removed at every iteration at no extra cost. Ea
 keeps its own estimate and passes only the inter-frame motion down, and an update stops as
 soon as the next correction is predicted below the tolerance: about 2 iterations per level.
 
+OpenCV parallelises the warp on its own thread pool; a caller that wants one thread (the
+benchmark, a busy control computer) calls ``cv2.setNumThreads(1)``.
+
 Convention: the state ``H`` maps template pixel coordinates to frame pixel coordinates (a
 template point ``p`` appears at ``H p`` in the frame); the corners reported are ``H`` applied
 to ``corners0``, in the order top-left, top-right, bottom-right, bottom-left.

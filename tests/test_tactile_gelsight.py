@@ -82,6 +82,20 @@ def test_full_decode_path_when_reduced_decode_is_off(video) -> None:
     assert np.abs(image.astype(float) - full_decode_reference(written[0])).mean() < 3.0
 
 
+def test_other_codecs_replay_through_the_full_decode(tmp_path: Path) -> None:
+    path = tmp_path / "mini.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (640, 480))
+    written = [gel_image(seed, (640, 480)) for seed in range(2)]
+    for frame in written:
+        writer.write(frame)
+    writer.release()
+    with GelSightMini(GelSightMiniConfig(device=str(path))) as sensor:
+        assert not sensor.raw_buffers and sensor.reduction == 1
+        for original in written:
+            image = sensor.read().image
+            assert np.abs(image.astype(float) - full_decode_reference(original)).mean() < 4.0
+
+
 @pytest.mark.parametrize("factor", [2, 4, 8])
 def test_reduced_decode_is_close_to_full_decode(factor: int) -> None:
     size = (320 * factor, 240 * factor)

@@ -124,6 +124,12 @@ def test_illumination_gain_and_bias_drift(texture: np.ndarray, template: np.ndar
         assert np.abs(tracker.update(frame) - apply_homography(H, c0)).max() < 0.05
 
 
+def test_pre_blur_option_tracks_too(texture: np.ndarray, template: np.ndarray) -> None:
+    frame = render_gel_frame(texture, shift(1.3, -0.4), rng=np.random.default_rng(8))
+    corners = HomographyTracker(template, blur_sigma_px=1.0).update(frame)
+    assert np.abs(corners - shifted_corners(1.3, -0.4)).max() < 0.05
+
+
 def test_bgr_template_and_frames_are_converted(texture: np.ndarray, template: np.ndarray) -> None:
     frame = render_gel_frame(texture, shift(1.0, 0.5), rng=np.random.default_rng(4))
     tracker = HomographyTracker(cv2.cvtColor(template, cv2.COLOR_GRAY2BGR))
