@@ -32,7 +32,7 @@ class SimCameraConfig:
     # sigma_m = coeff * z^2; stereo: subpixel 0.08 / (f 425 px * baseline 0.05 m) = 0.004
     depth_noise_coeff_per_m: float = 0.004
     edge_hole_prob: float = 0.5  # chance that a pixel at a depth discontinuity reads 0
-    edge_jump_m: float = 0.01  # neighbour depth difference that counts as an edge
+    edge_jump_m: float = 0.005  # neighbour depth difference that counts as an edge
     depth_quantum_m: float = 0.001  # 1 mm depth unit
     min_depth_m: float = 0.1
     max_depth_m: float = 3.0

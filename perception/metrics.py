@@ -47,9 +47,10 @@ def _rot_z(angle_rad: float) -> NDArray:
 
 
 def rotation_angle_deg(R: NDArray) -> float:
-    """Angle of a rotation matrix, in degrees (0..180)."""
-    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos)))
+    """Angle of a rotation matrix, in degrees (0..180); atan2 keeps small angles precise."""
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos = 0.5 * (np.trace(R) - 1.0)
+    return float(np.degrees(np.arctan2(sin, cos)))
 
 
 def symmetric_rotation_error(R_err: NDArray, symmetry: Symmetry) -> NDArray:

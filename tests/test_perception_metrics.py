@@ -1,0 +1,128 @@
+"""Pose metrics on hand-made cases: Euler table entries, BOP re/te, ADD/ADD-S, symmetries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from models.catalogue import Symmetry
+from perception.metrics import (
+    add_m,
+    add_or_adds_m,
+    adds_m,
+    detect_symmetry,
+    mean_std_abs,
+    pose_error,
+    rotation_angle_deg,
+)
+
+
+def pose(rotvec=(0.0, 0.0, 0.0), t=(0.0, 0.0, 0.3)) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def about_opening_z(T_cam_obj: np.ndarray, T_obj_opening: np.ndarray, deg: float) -> np.ndarray:
+    """``T_cam_obj`` turned by ``deg`` about the opening's z axis (through its origin)."""
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
+    return T_cam_obj @ T_obj_opening @ turn @ np.linalg.inv(T_obj_opening)
+
+
+OPENING = pose(t=(0.01, -0.005, 0.02))  # off the object origin, to test the lever arm
+
+
+def test_exact_estimate_has_no_error():
+    gt = pose((0.3, -0.2, 0.1))
+    error = pose_error(gt, gt, OPENING, Symmetry(1))
+    assert error.re_deg == pytest.approx(0.0, abs=1e-6) and error.te_m == pytest.approx(0.0)
+    assert error.within_basin()
+
+
+@pytest.mark.parametrize(("axis", "field"), [("x", "pitch_deg"), ("y", "yaw_deg"),
+                                             ("z", "roll_deg")])
+def test_a_single_axis_error_shows_in_its_euler_angle(axis, field):
+    gt = pose((0.2, 0.1, -0.4))
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler(axis, 3.0, degrees=True).as_matrix()
+    est = gt @ OPENING @ turn @ np.linalg.inv(OPENING)
+    error = pose_error(est, gt, OPENING, Symmetry(1))
+    assert getattr(error, field) == pytest.approx(3.0, abs=1e-9)
+    others = {"pitch_deg", "yaw_deg", "roll_deg"} - {field}
+    assert all(abs(getattr(error, name)) < 1e-9 for name in others)
+    assert error.re_deg == pytest.approx(3.0) and error.te_m == pytest.approx(0.0, abs=1e-12)
+
+
+def test_translation_error_is_per_axis_in_the_camera_frame():
+    gt = pose((0.5, 0.0, 0.0))
+    est = gt.copy()
+    est[:3, 3] += [0.001, -0.002, 0.0005]
+    error = pose_error(est, gt, OPENING, Symmetry(1))
+    np.testing.assert_allclose(error.trans_cam_m, [0.001, -0.002, 0.0005], atol=1e-12)
+    assert error.te_m == pytest.approx(np.sqrt(0.001**2 + 0.002**2 + 0.0005**2))
+    assert not error.within_basin(te_max_m=2e-3)
+
+
+@pytest.mark.parametrize(("order", "turn_deg", "expected_re_deg"), [
+    (0, 73.0, 0.0),  # continuous: any roll is free
+    (4, 90.0, 0.0),
+    (4, 92.0, 2.0),  # 2 deg past a symmetry
+    (2, 90.0, 90.0),  # 2-fold: 90 deg is a real error
+    (1, 180.0, 180.0),
+])
+def test_symmetric_roll_errors_are_not_errors(order, turn_deg, expected_re_deg):
+    gt = pose((0.1, 0.7, -0.3))
+    est = about_opening_z(gt, OPENING, turn_deg)
+    error = pose_error(est, gt, OPENING, Symmetry(order))
+    assert error.re_deg == pytest.approx(expected_re_deg, abs=1e-6)
+    assert error.te_m == pytest.approx(0.0, abs=1e-12)  # the opening centre did not move
+
+
+def test_continuous_symmetry_keeps_the_tilt_error():
+    gt = pose((0.1, 0.7, -0.3))
+    tilt = np.eye(4)
+    tilt[:3, :3] = Rotation.from_euler("zx", [40.0, 4.0], degrees=True).as_matrix()
+    est = gt @ OPENING @ tilt @ np.linalg.inv(OPENING)
+    assert pose_error(est, gt, OPENING, Symmetry(0)).re_deg == pytest.approx(4.0, abs=1e-6)
+
+
+def test_add_and_adds_on_a_box():
+    points = trimesh.creation.box((0.02, 0.02, 0.01)).sample(3000, return_index=False)
+    gt = pose()
+    shifted = gt.copy()
+    shifted[0, 3] += 0.001
+    assert add_m(shifted, gt, points) == pytest.approx(0.001)
+    flipped = about_opening_z(gt, np.eye(4), 90.0)  # a square box maps onto itself
+    assert add_m(flipped, gt, points) > 0.005
+    assert adds_m(flipped, gt, points) < 0.001
+    assert add_or_adds_m(flipped, gt, points, Symmetry(4)) == adds_m(flipped, gt, points)
+    assert add_or_adds_m(flipped, gt, points, Symmetry(1)) == add_m(flipped, gt, points)
+
+
+def test_detect_symmetry_of_primitives():
+    cylinder, _ = trimesh.sample.sample_surface(trimesh.creation.cylinder(0.01, 0.02), 8000,
+                                                seed=0)
+    square, _ = trimesh.sample.sample_surface(trimesh.creation.box((0.02, 0.02, 0.01)), 8000,
+                                              seed=0)
+    oblong, _ = trimesh.sample.sample_surface(trimesh.creation.box((0.03, 0.02, 0.01)), 8000,
+                                              seed=0)
+    assert detect_symmetry(cylinder, np.eye(4), 5e-4).order == 0
+    assert detect_symmetry(square, np.eye(4), 5e-4).order == 4
+    assert detect_symmetry(oblong, np.eye(4), 5e-4).order == 2
+    off_axis = np.eye(4)
+    off_axis[0, 3] = 0.004  # about an axis that is not the box's: no symmetry
+    assert detect_symmetry(oblong, off_axis, 5e-4).order == 1
+
+
+def test_summaries_and_bad_input():
+    assert mean_std_abs(np.array([-1.0, 1.0, 3.0])) == pytest.approx((5 / 3, np.std([1, 1, 3])))
+    assert rotation_angle_deg(Rotation.from_euler("x", 30, degrees=True).as_matrix()) == (
+        pytest.approx(30.0))
+    with pytest.raises(ValueError, match="no values"):
+        mean_std_abs(np.array([]))
+    with pytest.raises(ValueError, match="T_cam_obj_est"):
+        pose_error(np.eye(3), np.eye(4), np.eye(4), Symmetry(1))

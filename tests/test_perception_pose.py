@@ -1,0 +1,111 @@
+"""Pose estimation on rendered frames: recovers known poses, replays identically from a BOP
+folder, and refuses bad input with a clear message."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from perception_scenes import render_protocol_samples
+
+from models.catalogue import Symmetry, get_object
+from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
+from perception.metrics import pose_error
+from perception.optional import MissingDependencyError
+from perception.pose import (
+    IcpConfig,
+    IcpPoseEstimator,
+    make_estimator,
+    orientation_hypotheses,
+    prepare_model,
+)
+from perception.segmentation import DepthSegmenter
+
+# 00320: a plate without symmetry; 00296: a part on a boss, 2-fold about the opening axis
+CASES = {"00320": Symmetry(1), "00296": Symmetry(2)}
+
+
+@pytest.fixture(scope="module")
+def estimator() -> IcpPoseEstimator:
+    return IcpPoseEstimator()
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def case(request):
+    obj = dataclasses.replace(get_object(request.param), symmetry=CASES[request.param])
+    return obj, render_protocol_samples(obj, count=2, seed=7)
+
+
+def test_recovers_known_poses_on_rendered_frames(case, estimator):
+    obj, samples = case
+    for sample in samples:
+        mask = DepthSegmenter().segment(sample.frame, sample.prompt)
+        estimate = estimator.estimate(sample.frame, mask, obj)
+        error = pose_error(estimate.T_cam_obj, sample.T_cam_target, obj.T_target_opening,
+                           obj.symmetry)
+        assert error.te_m < 1e-3, obj.object_id
+        assert error.re_deg < 2.0, obj.object_id
+        assert estimate.score > 0.8 and estimate.time_s > 0
+
+
+def test_bop_replay_gives_the_same_estimates(case, estimator, tmp_path):
+    obj, samples = case
+    folder = write_bop_folder(tmp_path / "scene", [s.frame for s in samples],
+                              [s.T_cam_target for s in samples], obj.object_id)
+    with ReplayCamera(folder) as replay:
+        for sample in samples:
+            frame = replay.read()
+            live = estimator.estimate(sample.frame, sample.target_mask, obj)
+            replayed = estimator.estimate(frame, sample.target_mask, obj)
+            np.testing.assert_allclose(replayed.T_cam_obj, live.T_cam_obj, atol=1e-9)
+            np.testing.assert_allclose(
+                replay.ground_truth(replay.last_frame_id)[str(int(obj.object_id))],
+                sample.T_cam_target, atol=1e-9)
+
+
+def test_bad_inputs_give_clear_errors(case, estimator):
+    obj, samples = case
+    sample = samples[0]
+    frame, mask = sample.frame, sample.target_mask
+    with pytest.raises(ValueError, match="mask is empty"):
+        estimator.estimate(frame, np.zeros_like(mask), obj)
+    no_depth = dataclasses.replace(frame, depth_m=np.zeros_like(frame.depth_m))
+    with pytest.raises(ValueError, match="no valid depth inside the mask"):
+        estimator.estimate(no_depth, mask, obj)
+    with pytest.raises(ValueError, match="does not match depth"):
+        estimator.estimate(frame, mask[:-1], obj)
+    small_rgb = RgbdFrame(frame.t_s, frame.rgb[::2, ::2], frame.depth_m, frame.K)
+    with pytest.raises(ValueError, match="rgb shape"):
+        estimator.estimate(small_rgb, mask, obj)
+    in_mm = dataclasses.replace(obj, target_mesh=obj.target_mesh.copy().apply_scale(1000.0))
+    with pytest.raises(ValueError, match="millimetres"):
+        estimator.estimate(frame, mask, in_mm)
+
+
+def test_registry_names_and_missing_foundationpose():
+    assert isinstance(make_estimator("icp"), IcpPoseEstimator)
+    with pytest.raises(LookupError, match=r"unknown pose estimator 'nope'.*icp.*foundationpose"):
+        make_estimator("nope")
+    with pytest.raises(MissingDependencyError, match="FoundationPose"):
+        make_estimator("foundationpose")
+
+
+def test_symmetric_parts_get_fewer_orientation_hypotheses(case):
+    obj, _ = case
+    config = IcpConfig(axis_directions=4, roll_step_deg=60.0)
+    counts = {}
+    for order in (1, 2, 0):
+        model = prepare_model(obj.target_mesh, obj.T_target_opening, Symmetry(order),
+                              dataclasses.replace(config, model_samples=2000))
+        rotations = orientation_hypotheses(model, config.axis_directions, config.roll_step_deg)
+        assert all(np.allclose(R @ R.T, np.eye(3)) for R in rotations)
+        counts[order] = len(rotations)
+    assert counts == {1: 24, 2: 12, 0: 4}
+
+
+def test_icp_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="roll_step_deg"):
+        IcpConfig(roll_step_deg=0.0)
+    with pytest.raises(ValueError, match="fine_voxel_m"):
+        IcpConfig(fine_voxel_m=0.01)

@@ -1,0 +1,57 @@
+"""``estac-pose-eval`` end to end on a few rendered samples, its JSON and files; bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pipeline.pose_eval import main
+
+JSON_KEYS = {"object", "samples", "estimator", "rot_err_deg", "trans_err_m", "re_deg_median",
+             "te_mm_median", "within_basin", "time_s_median"}
+
+
+def run_json(capsys, argv: list[str]) -> dict:
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_sim_run_reports_the_paper_table_and_replays(tmp_path, capsys):
+    out = tmp_path / "out"
+    figures = run_json(capsys, ["--object", "00320", "--samples", "2", "--seed", "3",
+                                "--out", str(out), "--save-bop", "--json"])
+    assert set(figures) == JSON_KEYS
+    assert figures["object"] == "00320" and figures["samples"] == 2
+    assert figures["estimator"] == "icp"
+    assert set(figures["rot_err_deg"]) == {"pitch", "roll", "yaw"}
+    assert set(figures["trans_err_m"]) == {"x", "y", "z"}
+    assert all(len(v) == 2 and v[0] >= 0 for v in figures["rot_err_deg"].values())
+    assert figures["te_mm_median"] < 1.0 and figures["re_deg_median"] < 1.0
+    assert figures["within_basin"] == 1.0 and figures["time_s_median"] > 0
+    table = (out / "pose_eval.md").read_text()
+    assert "| 00320 |" in table and "pitch (deg)" in table
+    assert len((out / "pose_eval.csv").read_text().strip().splitlines()) == 3  # header + 2
+    assert (out / "pose_eval.png").stat().st_size > 1000
+
+    replayed = run_json(capsys, ["--object", "00320", "--replay", str(out / "bop"),
+                                 "--out", str(tmp_path / "replay"), "--json"])
+    assert replayed["samples"] == 2
+    assert replayed["te_mm_median"] == pytest.approx(figures["te_mm_median"], abs=1e-3)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--object", "nope"], "unknown object id 'nope'"),
+    (["--object", "00320", "--estimator", "magic"], "unknown pose estimator 'magic'"),
+    (["--object", "00320", "--samples", "0"], "--samples must be >= 1"),
+])
+def test_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("estac-pose-eval: error: ") and message in err[0]
+
+
+def test_replay_of_a_missing_folder_exits_2(capsys, tmp_path):
+    assert main(["--object", "00320", "--replay", str(tmp_path / "none"),
+                 "--out", str(tmp_path)]) == 2
+    assert "not a BOP scene" in capsys.readouterr().err
