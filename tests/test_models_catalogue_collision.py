@@ -1,0 +1,118 @@
+"""Collision geometry: CoACD on a real AutoMate pair keeps the clearance, chamfers cut where
+intended, the decomposition cache, and the clearance check failing on a closed hole.
+
+One AutoMate decomposition (00346, about 30-75 s on 2 cores) runs in the default suite; it is
+cached in the user cache dir, so later runs take about a second.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from models import catalogue, chamfer, collision
+from models.catalogue import get_object, load_object_file
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
+needs_meshes = pytest.mark.skipif(
+    not (SHARED / "00346").is_dir(), reason="AutoMate meshes not in ../shared/automate"
+)
+
+
+def inside_any(pieces, points) -> np.ndarray:
+    depth = np.max([collision._Convex(p).depth(points) for p in pieces], axis=0)
+    return depth > 1e-6
+
+
+@needs_meshes
+def test_automate_decomposition_keeps_clearance_and_takes_the_chamfer():
+    sharp = get_object("00346", assets_dir=SHARED)
+    chamfered = get_object("00346", assets_dir=SHARED, chamfer_mm=catalogue.PAPER_CHAMFER_MM)
+    g_sharp, g_chamfered = (collision.collision_geometry(o) for o in (sharp, chamfered))
+    for obj, geometry in ((sharp, g_sharp), (chamfered, g_chamfered)):
+        report = collision.check_clearance(obj, geometry)
+        assert report.ok, report
+    target_edge, held_edge = chamfer.mesh_edges(chamfered)
+    for edge, sharp_pieces, cut_pieces in (
+        (target_edge, g_sharp.target, g_chamfered.target),
+        (held_edge, g_sharp.held, g_chamfered.held),
+    ):
+        # material just past the edge, within the chamfer: there before, gone after
+        corner, deep = _edge_points(edge, 0.25e-3), _edge_points(edge, 2.0e-3)
+        before, after = inside_any(sharp_pieces, corner), inside_any(cut_pieces, corner)
+        assert before.mean() > 0.8 and after.mean() < 0.05
+        # away from the edge nothing changes
+        assert (inside_any(sharp_pieces, deep) == inside_any(cut_pieces, deep)).mean() > 0.95
+
+
+def _edge_points(edge: chamfer.RoundEdge, inset_m: float, count: int = 36) -> np.ndarray:
+    """Points around the edge, ``inset_m`` into the material both sideways and vertically."""
+    phi = np.linspace(0, 2 * np.pi, count, endpoint=False) + 0.05
+    r = edge.radius_m + (inset_m if edge.hole else -inset_m)
+    z = edge.z_m - inset_m if edge.up else edge.z_m + inset_m
+    return np.c_[
+        edge.axis_xy[0] + r * np.cos(phi), edge.axis_xy[1] + r * np.sin(phi), np.full(count, z)
+    ]
+
+
+@pytest.fixture
+def user_object(tmp_path):
+    plug = trimesh.creation.cylinder(radius=0.0032, height=0.03, sections=24)
+    plug.apply_translation([0.0, 0.0, 0.015])
+    socket = trimesh.creation.annulus(r_min=0.0036, r_max=0.009, height=0.02, sections=24)
+    socket.apply_translation([0.0, 0.0, 0.01])
+    plug.export(tmp_path / "plug.obj")
+    socket.export(tmp_path / "socket.obj")
+    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
+    (tmp_path / "peg.yaml").write_text(yaml.safe_dump(spec))
+    return load_object_file(tmp_path / "peg.yaml")
+
+
+def test_decomposition_is_cached_on_disk(user_object, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    first = collision.collision_geometry(user_object, cache_dir=cache)
+    assert first.source.endswith("(computed)")
+    assert list((cache / "collision").glob("coacd-*.npz"))
+
+    import coacd
+
+    def no_decomposition(*args, **kwargs):
+        raise AssertionError("CoACD ran although the result is cached")
+
+    monkeypatch.setattr(coacd, "run_coacd", no_decomposition)
+    second = collision.collision_geometry(user_object, cache_dir=cache)
+    assert second.source.endswith("(cached)")
+    assert len(second.held) == len(first.held) and len(second.target) == len(first.target)
+    for a, b in zip(first.target, second.target, strict=True):
+        assert np.allclose(a.vertices, b.vertices)
+    report = collision.check_clearance(user_object, second)
+    assert report.ok, report
+
+
+def test_clearance_check_fails_on_a_closed_hole(user_object):
+    closed = collision.CollisionGeometry(
+        held=[user_object.held_mesh.convex_hull],
+        target=[user_object.target_mesh.convex_hull],  # one hull fills the bore
+        source="test",
+    )
+    report = collision.check_clearance(user_object, closed)
+    assert not report.ok
+    assert report.assembled_penetration_m > 1e-3 and report.axis_blocked_m > 0.019
+
+
+def test_clearance_check_fails_on_a_funnel(tmp_path, monkeypatch):
+    """A hole so wide that a 2 mm offset still slides in is not the real hole."""
+    monkeypatch.setenv(catalogue.ASSETS_ENV, str(tmp_path))
+    obj = get_object("00015")
+    wide = collision.CollisionGeometry(
+        held=list(obj.held_pieces),
+        target=[p.copy().apply_scale([1.8, 1.8, 1.0]) for p in obj.target_pieces],
+        source="test",
+    )
+    report = collision.check_clearance(obj, wide)
+    assert report.assembled_penetration_m <= report.tolerance_m
+    assert report.offset_penetration_m <= report.tolerance_m and not report.ok

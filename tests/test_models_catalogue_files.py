@@ -1,0 +1,166 @@
+"""User object files (--object-file) and estac-assets (fetch against a local mirror)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from models import assets, catalogue
+from models.catalogue import load_object_file
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
+
+
+def write_peg_in_tube(folder: Path, *, scale: float = 1.0, depth_mm: float = 20.0) -> dict:
+    """A 6.4 mm peg in a 7 mm bore of a 20 mm tall tube, assembled (metres unless scaled)."""
+    plug = trimesh.creation.cylinder(radius=0.0032, height=0.03)
+    plug.apply_translation([0.0, 0.0, 0.015])  # tip at z = 0, the socket's base
+    socket = trimesh.creation.annulus(r_min=0.0035, r_max=0.01, height=0.02)
+    socket.apply_translation([0.0, 0.0, 0.01])
+    for mesh, name in ((plug, "plug.obj"), (socket, "socket.obj")):
+        mesh.apply_scale(scale)
+        mesh.export(folder / name)
+    return {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": depth_mm}
+
+
+def write_spec(folder: Path, spec: dict) -> Path:
+    path = folder / "part.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def test_user_object_file_loads(tmp_path):
+    spec = write_peg_in_tube(tmp_path) | {"name": "my peg", "chamfer_mm": 0.5}
+    obj = load_object_file(write_spec(tmp_path, spec))
+    assert obj.kind == "user" and obj.name == "my peg" and obj.chamfer_mm == 0.5
+    assert obj.depth_m == pytest.approx(0.02)
+    assert np.allclose(obj.T_target_opening[:3, 3], [0.0, 0.0, 0.02], atol=1e-4)
+    assert not obj.inverse
+    assert obj.grasp is not None and obj.grasp.grip_width_m == pytest.approx(0.0064, abs=2e-4)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"depth_mm": None}, "missing field.*depth_mm"),
+        ({"plug_mesh": None}, "missing field.*plug_mesh"),
+        ({"colour": "red"}, "unknown field.*colour"),
+        ({"depth_mm": "deep"}, "must be numbers"),
+        ({"depth_mm": -3}, "depth_mm > 0"),
+        ({"socket_mesh": "nowhere.obj"}, "socket_mesh .*nowhere.obj: cannot read"),
+        ({"socket_mesh": "garbage.obj"}, "socket_mesh .*garbage.obj"),
+        ({"socket_mesh": "open.obj"}, "not watertight"),
+    ],
+)
+def test_user_object_file_errors_name_the_problem(tmp_path, change, message):
+    spec = write_peg_in_tube(tmp_path)
+    (tmp_path / "garbage.obj").write_text("this is not a mesh\n")
+    box = trimesh.creation.box((0.01, 0.01, 0.01))
+    trimesh.Trimesh(box.vertices, box.faces[:-1]).export(tmp_path / "open.obj")
+    for key, value in change.items():
+        if value is None:
+            del spec[key]
+        else:
+            spec[key] = value
+    with pytest.raises(ValueError, match=message):
+        load_object_file(write_spec(tmp_path, spec))
+
+
+def test_user_object_in_millimetres_is_rejected(tmp_path):
+    spec = write_peg_in_tube(tmp_path, scale=1000.0)
+    with pytest.raises(ValueError, match="millimetres"):
+        load_object_file(write_spec(tmp_path, spec))
+
+
+def test_unreadable_object_file(tmp_path):
+    with pytest.raises(ValueError, match="cannot read object file"):
+        load_object_file(tmp_path / "missing.yaml")
+    (tmp_path / "list.yaml").write_text("- a\n- b\n")
+    with pytest.raises(ValueError, match="expected a mapping"):
+        load_object_file(tmp_path / "list.yaml")
+
+
+def make_mirror(root: Path) -> tuple[Path, dict[str, bytes]]:
+    """A local mirror laid out like the upstream mesh folder, with one small assembly."""
+    mirror = root / "mirror"
+    files = {
+        "00001/asset_plug.obj": b"o plug\nv 0 0 0\n",
+        "00001/asset_socket.obj": b"o socket\nv 0 0 1\n",
+    }
+    for rel, data in files.items():
+        (mirror / rel).parent.mkdir(parents=True, exist_ok=True)
+        (mirror / rel).write_bytes(data)
+    return mirror, files
+
+
+def write_manifest(path: Path, files: dict[str, bytes], *, corrupt: str | None = None) -> Path:
+    sums = {rel: hashlib.sha256(data).hexdigest() for rel, data in files.items()}
+    if corrupt:
+        sums[corrupt] = "0" * 64
+    upstream = {"repo": "example/none", "commit": "0" * 40, "path": "mesh"}
+    path.write_text(json.dumps({"upstream": upstream, "files": sums}))
+    return path
+
+
+def test_fetch_from_local_mirror_checks_sha256(tmp_path):
+    mirror, files = make_mirror(tmp_path)
+    manifest = write_manifest(tmp_path / "manifest.json", files)
+    dest = tmp_path / "dest"
+    written = assets.fetch(dest, mirror=mirror.as_uri(), manifest_path=manifest)
+    assert sorted(p.relative_to(dest).as_posix() for p in written) == sorted(files)
+    for rel, data in files.items():
+        assert (dest / rel).read_bytes() == data
+    # already there and verified: nothing downloaded again (a plain directory works too)
+    assert assets.fetch(dest, mirror=str(mirror), manifest_path=manifest) == []
+
+
+def test_fetch_rejects_a_wrong_sha256_and_leaves_nothing(tmp_path, capsys):
+    mirror, files = make_mirror(tmp_path)
+    bad = "00001/asset_socket.obj"
+    manifest = write_manifest(tmp_path / "manifest.json", files, corrupt=bad)
+    dest = tmp_path / "dest"
+    argv = ["--manifest", str(manifest), "fetch", "--mirror", mirror.as_uri(), "--dest", str(dest)]
+    assert assets.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("estac-assets: error: sha256 mismatch for 00001/asset_socket.obj")
+    assert len(err.splitlines()) == 1
+    assert not (dest / bad).exists()
+    assert not list(dest.rglob("*.part"))
+
+
+def test_fetch_unknown_id_and_missing_mirror(tmp_path):
+    mirror, files = make_mirror(tmp_path)
+    manifest = write_manifest(tmp_path / "manifest.json", files)
+    with pytest.raises(ValueError, match="99999"):
+        assets.fetch(tmp_path / "d", mirror=str(mirror), ids=["99999"], manifest_path=manifest)
+    with pytest.raises(OSError, match="cannot download"):
+        assets.fetch(tmp_path / "d", mirror=str(tmp_path / "nowhere"), manifest_path=manifest)
+
+
+def test_shipped_manifest_pins_upstream_and_covers_the_paper_ids():
+    manifest = assets.load_manifest()
+    assert len(manifest["upstream"]["commit"]) == 40
+    assert assets.upstream_url(manifest).startswith("https://raw.githubusercontent.com/")
+    for object_id in catalogue.PAPER_IDS:
+        assert f"{object_id}/{assets.AUTOMATE_PLUG}" in manifest["files"]
+        assert f"{object_id}/{assets.AUTOMATE_SOCKET}" in manifest["files"]
+    if SHARED.is_dir():  # the reference copy matches the pinned sums
+        rel = f"00015/{assets.AUTOMATE_PLUG}"
+        assert assets.sha256_file(SHARED / rel) == manifest["files"][rel]
+
+
+def test_cli_path_and_list_label_stand_ins(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(catalogue.ASSETS_ENV, str(tmp_path))
+    assert assets.main(["path"]) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path)
+    assert assets.main(["list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split("\t")[0] for line in lines] == catalogue.list_objects()
+    for line in lines[:5]:
+        assert "stand-in" in line
