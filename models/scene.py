@@ -104,8 +104,9 @@ class GraspCompliance:
 
     @classmethod
     def rotation_locked(cls) -> GraspCompliance:
-        """A grasp that barely rotates (10x stiffer), for checking that a hole is real: with a
-        soft grasp, a part started 2 mm off can tilt over the rim and slide in (NOTES.md)."""
+        """A grasp that barely rotates (10x stiffer, more armature to stay stable), for checking
+        that a hole is real: on the soft gel a part started 2 mm off can tilt over the rim and
+        slide in (NOTES.md)."""
         return cls(
             tilt_stiffness_nm_rad=5.0,
             twist_stiffness_nm_rad=5.0,
@@ -186,8 +187,12 @@ def _add_pieces(
 
 
 def _add_visual(
-    spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, mesh: trimesh.Trimesh,
-    T_body_mesh: NDArray, rgba: Sequence[float],
+    spec: mujoco.MjSpec,
+    body: mujoco.MjsBody,
+    name: str,
+    mesh: trimesh.Trimesh,
+    T_body_mesh: NDArray,
+    rgba: Sequence[float],
 ) -> None:
     spec_mesh = spec.add_mesh()
     spec_mesh.name = name
@@ -213,13 +218,16 @@ def _set_held_inertia(body: mujoco.MjsBody, mesh: trimesh.Trimesh, T_body_mesh: 
     body.mass = float(solid.mass)
     body.ipos = solid.center_mass.tolist()
     body.fullinertia = [
-        inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]
+        inertia[0, 0],
+        inertia[1, 1],
+        inertia[2, 2],
+        inertia[0, 1],
+        inertia[0, 2],
+        inertia[1, 2],
     ]
 
 
-def _add_compliance(
-    body: mujoco.MjsBody, compliance: GraspCompliance
-) -> None:
+def _add_compliance(body: mujoco.MjsBody, compliance: GraspCompliance) -> None:
     axes = np.eye(3)
     stiffness = compliance.stiffness()
     for i, name in enumerate(COMPLIANCE_JOINTS):
@@ -271,7 +279,8 @@ def _add_spring_pins(
         geom.name = f"pin_{i}"
         geom.type = mujoco.mjtGeom.mjGEOM_CAPSULE
         geom.fromto = [
-            *(pin.radius_m * axis).tolist(), *((pin.length_m - pin.radius_m) * axis).tolist()
+            *(pin.radius_m * axis).tolist(),
+            *((pin.length_m - pin.radius_m) * axis).tolist(),
         ]
         geom.size = [pin.radius_m, 0.0, 0.0]
         geom.friction = [config.friction, 0.005, 0.0001]

@@ -184,22 +184,30 @@ class SimWorld:
     def _control_tick(self) -> None:
         m = self._tool_mocap
         pos, quat = self.data.mocap_pos[m], self.data.mocap_quat[m]
-        at_rest = not self._tool_vel.any() and np.array_equal(pos, self._target_pos) and (
-            np.array_equal(quat, self._target_quat)
+        at_rest = (
+            not self._tool_vel.any()
+            and np.array_equal(pos, self._target_pos)
+            and (np.array_equal(quat, self._target_quat))
         )
         if not at_rest:
             new_pos, new_quat, self._tool_vel = servo_step(
-                pos, quat, self._tool_vel, self._target_pos, self._target_quat,
-                self.control_period_s, self.servo_config,
+                pos,
+                quat,
+                self._tool_vel,
+                self._target_pos,
+                self._target_quat,
+                self.control_period_s,
+                self.servo_config,
             )
             if float(np.linalg.norm(self._tool_vel)) < 1e-7:  # settled: snap and rest
                 self._tool_vel[:] = 0.0
                 new_pos, new_quat = self._target_pos, self._target_quat
             self.data.mocap_pos[m], self.data.mocap_quat[m] = new_pos, new_quat
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
-        if not np.isfinite(self.data.qpos).all() or self.data.warning[
-            mujoco.mjtWarning.mjWARN_BADQACC
-        ].number:
+        if (
+            not np.isfinite(self.data.qpos).all()
+            or self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        ):
             raise RuntimeError(f"simulation of {self.obj.object_id} diverged at t={self.time_s}s")
         self._record_head_offset()
 
@@ -244,9 +252,9 @@ class SimWorld:
 
     def _state(self) -> NDArray:
         m, b = self._tool_mocap, self._held_body
-        return np.concatenate([
-            self.data.mocap_pos[m], self.data.mocap_quat[m], self.data.xpos[b], self.data.xmat[b]
-        ])
+        return np.concatenate(
+            [self.data.mocap_pos[m], self.data.mocap_quat[m], self.data.xpos[b], self.data.xmat[b]]
+        )
 
     def _record_head_offset(self) -> None:
         row = self._history[self._history_count % HISTORY_LENGTH]

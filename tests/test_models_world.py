@@ -16,7 +16,7 @@ from models.sim_arm import SimArm
 from models.sim_gelsight import SimGelSight, SimGelSightConfig
 from models.world import ServoConfig, SimWorld, servo_step
 from tactile.sensor import DeviceNotConnectedError, SensorTimeout
-from tactile.tracker import HomographyTracker
+from tactile.strain import StrainEstimator
 
 HOLE_M, PEG_M, DEPTH_M, BLOCK_M, PEG_LENGTH_M = 0.0104, 0.010, 0.015, 0.04, 0.04
 
@@ -180,11 +180,10 @@ def test_gel_strain_grows_when_pressed_and_stays_zero_in_free_air(world: SimWorl
     gel.connect()
     lateral_m = 0.003  # the peg lands on the rim
     arm.move_to(matrix_to_ur_pose(_above_opening(world, lateral_m, 0.001)), 0.05)
-    tracker = HomographyTracker(gel.read().image)
+    estimator = StrainEstimator(gel.read().image)
 
     def strain_px() -> float:
-        corners = tracker.update(gel.read().image)
-        return float(np.sqrt(np.sum((corners - tracker.corners0) ** 2)))
+        return estimator.update(gel.read().image).raw_strain_px
 
     free_air = [strain_px() for _ in range(5)]
     pressed = []

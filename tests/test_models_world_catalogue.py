@@ -1,18 +1,32 @@
 """Every catalogue object in the MuJoCo world: builds, steps, renders, no NaN; inserts when
 pushed straight along the axis; is blocked when started 2 mm off (the hole is real).
 
-The paper's five ids run as their parametric stand-ins (convex by construction, fast); the
-AutoMate mesh versions need a CoACD decomposition (~30 s each, cached) and are opt-in (slow).
+The paper's five ids run as their parametric stand-ins and the locks as built (convex by
+construction, fast); the AutoMate meshes and a user's YAML object need a CoACD decomposition
+(15-80 s each, cached) and are opt-in (slow). The off-axis check holds the grasp's rotation
+stiff (NOTES.md: on a soft grasp a part tilts over the rim). Lock faces that slope toward the
+keyway funnel a key started 2 mm off into it on the sloping side, so locks are checked in the
+directions where the face does not (found with this very test; see BLOCKED_DIRECTIONS).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
+import trimesh
 
 from control.frames import matrix_to_ur_pose
-from models.catalogue import PAPER_IDS, InsertionObject, find_assets_dir, get_object
+from models.catalogue import (
+    LOCK_IDS,
+    PAPER_IDS,
+    InsertionObject,
+    find_assets_dir,
+    get_object,
+    load_object_file,
+)
 from models.parametric import stand_in
 from models.scene import GraspCompliance, SceneConfig
 from models.sim_arm import SimArm
@@ -20,17 +34,28 @@ from models.world import SimWorld
 
 OFFSET_M = 0.002
 DEPTH_TOLERANCE_M = 5e-4  # the paper's success criterion
+OVERTRAVEL_M = 5e-4  # the tool goes this far past full depth, against springs and gravity
+ALL_DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))  # unit offsets along the opening's x, y
+# L1's face rises away from its 2.3 mm keyway on both sides and below it, L4's around its
+# D-shaped keyway: from those sides a 2 mm blade offset is funnelled in.
+BLOCKED_DIRECTIONS = {"L1": ((0, 1),), "L4": ((1, 0),)}
 
 
-def _pushed(obj: InsertionObject, lateral_m: float, compliance: GraspCompliance) -> SimWorld:
-    """Tool from 2 mm above the mouth straight down to full depth (no wiggle), then settle."""
+def _pushed(
+    obj: InsertionObject,
+    offset_m: tuple[float, float],
+    compliance: GraspCompliance,
+    overtravel_m: float = 0.0,
+) -> SimWorld:
+    """Tool from 2 mm above the mouth (offset along the opening's x, y) straight down to full
+    depth plus ``overtravel_m`` (no wiggle), then settle."""
     world = SimWorld(obj, scene_config=SceneConfig(compliance=compliance))
     arm = SimArm(world)
     arm.connect()
     T = world.T_world_opening.copy()
-    T[:3, 3] += lateral_m * T[:3, 0] + 0.002 * T[:3, 2]
+    T[:3, 3] += T[:3, :2] @ np.asarray(offset_m) + 0.002 * T[:3, 2]
     arm.move_to(matrix_to_ur_pose(T), 0.05)
-    T[:3, 3] -= (0.002 + obj.depth_m) * T[:3, 2]
+    T[:3, 3] -= (0.002 + obj.depth_m + overtravel_m) * T[:3, 2]
     arm.move_to(matrix_to_ur_pose(T), 0.01)
     world.advance(0.3)
     assert np.isfinite(world.data.qpos).all()
@@ -50,33 +75,43 @@ def _check_builds_steps_renders(obj: InsertionObject) -> None:
 
 
 def _check_inserts_aligned(obj: InsertionObject) -> None:
-    truth = _pushed(obj, 0.0, GraspCompliance()).ground_truth()
-    # gravity sags a heavy part a little below the TCP on the 3 N/mm gel
-    assert truth.insertion_depth_m == pytest.approx(obj.depth_m, abs=DEPTH_TOLERANCE_M)
+    world = _pushed(obj, (0.0, 0.0), GraspCompliance(), OVERTRAVEL_M)
+    truth = world.ground_truth()
+    # full depth at least; parts without a floor follow the tool's overtravel, and a heavy one
+    # (00296: 79 g) hangs 0.26 mm lower on the 3 N/mm gel
+    assert obj.depth_m - DEPTH_TOLERANCE_M < truth.insertion_depth_m
+    assert truth.insertion_depth_m < obj.depth_m + OVERTRAVEL_M + DEPTH_TOLERANCE_M
     assert truth.max_penetration_m < 1e-4
+    for i, pin in enumerate(obj.spring_pins):  # the key's bitting lifts every pin
+        lift_m = float(world.data.joint(f"pin_{i}").qpos[0])
+        assert lift_m == pytest.approx(pin.lift_assembled_m, abs=0.35e-3), f"pin {i}"
 
 
-def _check_blocked_off_axis(obj: InsertionObject) -> None:
-    truth = _pushed(obj, OFFSET_M, GraspCompliance.rotation_locked()).ground_truth()
-    assert truth.insertion_depth_m < 0.25 * obj.depth_m
-    assert truth.contact_force_n > 5.0
+def _check_blocked_off_axis(obj: InsertionObject, directions: tuple[tuple[int, int], ...]) -> None:
+    for direction in directions:
+        offset_m = (OFFSET_M * direction[0], OFFSET_M * direction[1])
+        truth = _pushed(obj, offset_m, GraspCompliance.rotation_locked()).ground_truth()
+        assert truth.insertion_depth_m < 0.25 * obj.depth_m, f"slid in from {offset_m}"
+        assert truth.contact_force_n > 5.0
 
 
-@pytest.fixture(scope="module", params=PAPER_IDS)
-def stand_in_object(request: pytest.FixtureRequest) -> InsertionObject:
-    return stand_in(request.param)
+@pytest.fixture(scope="module", params=[*PAPER_IDS, *LOCK_IDS])
+def built_object(request: pytest.FixtureRequest) -> InsertionObject:
+    """The locks as built, the paper's ids as their stand-ins (whatever meshes are around)."""
+    return get_object(request.param) if request.param in LOCK_IDS else stand_in(request.param)
 
 
-def test_stand_in_builds_steps_and_renders(stand_in_object: InsertionObject) -> None:
-    _check_builds_steps_renders(stand_in_object)
+def test_object_builds_steps_and_renders(built_object: InsertionObject) -> None:
+    _check_builds_steps_renders(built_object)
 
 
-def test_stand_in_inserts_when_aligned(stand_in_object: InsertionObject) -> None:
-    _check_inserts_aligned(stand_in_object)
+def test_object_inserts_when_aligned(built_object: InsertionObject) -> None:
+    _check_inserts_aligned(built_object)
 
 
-def test_stand_in_is_blocked_two_mm_off(stand_in_object: InsertionObject) -> None:
-    _check_blocked_off_axis(stand_in_object)
+def test_object_is_blocked_two_mm_off(built_object: InsertionObject) -> None:
+    directions = BLOCKED_DIRECTIONS.get(built_object.object_id, ALL_DIRECTIONS)
+    _check_blocked_off_axis(built_object, directions)
 
 
 @pytest.mark.slow
@@ -86,4 +121,39 @@ def test_automate_mesh_object_in_the_world(object_id: str) -> None:
     obj = get_object(object_id)
     _check_builds_steps_renders(obj)
     _check_inserts_aligned(obj)
-    _check_blocked_off_axis(obj)
+    _check_blocked_off_axis(obj, ALL_DIRECTIONS)
+
+
+def _socket_with_square_hole(half_block_m: float, half_hole_m: float, height_m: float,
+                             depth_m: float) -> trimesh.Trimesh:
+    """One closed mesh: a square block, base at z = 0, with a blind square hole in its top."""
+    square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)
+    rings = [(half_block_m, 0.0), (half_block_m, height_m), (half_hole_m, height_m),
+             (half_hole_m, height_m - depth_m)]
+    vertices = np.vstack([np.c_[square * r, np.full(4, z)] for r, z in rings])
+    faces = [[0, 2, 1], [0, 3, 2], [12, 13, 14], [12, 14, 15]]
+    for ring in range(3):  # outer wall, top face, hole wall: quads between successive rings
+        for i in range(4):
+            j, p, q = (i + 1) % 4, 4 * ring, 4 * (ring + 1)
+            faces += [[p + i, p + j, q + j], [p + i, q + j, q + i]]
+    mesh = trimesh.Trimesh(vertices, faces, process=True)
+    trimesh.repair.fix_normals(mesh)
+    return mesh
+
+
+@pytest.mark.slow
+def test_user_object_from_yaml_in_the_world(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A user's never-seen peg (10 mm) and socket (11 mm hole, 15 mm deep) from a YAML file."""
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    _socket_with_square_hole(0.02, 0.0055, 0.03, 0.015).export(tmp_path / "socket.obj")
+    peg = trimesh.creation.box([0.01, 0.01, 0.04])
+    peg.apply_translation([0.0, 0.0, 0.035])  # assembled: its tip on the hole's floor
+    peg.export(tmp_path / "plug.obj")
+    spec = "plug_mesh: plug.obj\nsocket_mesh: socket.obj\ndepth_mm: 15\nname: my peg\n"
+    (tmp_path / "peg.yaml").write_text(spec)
+    obj = load_object_file(tmp_path / "peg.yaml")
+    _check_builds_steps_renders(obj)
+    _check_inserts_aligned(obj)
+    _check_blocked_off_axis(obj, ALL_DIRECTIONS)
