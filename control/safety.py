@@ -40,6 +40,7 @@ class StopReason(enum.Enum):
     FOLLOWING_ERROR = "following_error"  # |measured - commanded| above the limit
     NON_FINITE = "non_finite"  # NaN or inf in a command, a measurement or the strain
     CALLBACK = "callback"  # the caller's per-iteration callback asked to stop
+    APPROACH_REFUSED = "approach_refused"  # an approach target outside the allowed corridor
 
     @property
     def is_success(self) -> bool:
@@ -61,6 +62,8 @@ class SafetyConfig:
     strain_limit_px: float = 15.0  # abort above this strain
     max_frame_age_s: float = 0.5  # stop when the newest tactile frame is older
     retreat_speed_m_s: float = 0.005  # speed of the back-off move after an abort
+    approach_distance_m: float = 0.2  # approach targets lie at most this far back along -y
+    max_approach_speed_m_s: float = 0.05  # approach moves refuse faster speeds
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -164,6 +167,28 @@ class SafetyEnvelope:
                 return StopReason.FOLLOWING_ERROR
         return None
 
+    def check_approach(self, theta_target: NDArray, speed_m_s: float) -> Verdict:
+        """Judge a linear approach move to ``theta_target`` (6,) before the insertion starts.
+
+        Allowed: a finite target on the arena's lateral and angular limits, between
+        ``approach_distance_m`` back along the axis and the start (never deeper), at a speed
+        up to ``max_approach_speed_m_s``. A refusal latches like any stop.
+        """
+        if self._stop is not None:
+            return Verdict(None, self._stop)
+        target = np.asarray(theta_target, dtype=float)
+        if target.shape != (6,):
+            raise ValueError("theta_target must have shape (6,)")
+        if not (np.all(np.isfinite(target)) and math.isfinite(speed_m_s)):
+            return self.stop(StopReason.NON_FINITE)
+        lower, upper = self._lower.copy(), self._upper.copy()
+        lower[_Y], upper[_Y] = -self.config.approach_distance_m, 0.0
+        inside = bool(np.all(target >= lower) and np.all(target <= upper))
+        if not inside or not 0.0 < speed_m_s <= self.config.max_approach_speed_m_s:
+            log.warning("approach refused: target %s at %.3f m/s", np.round(target, 4), speed_m_s)
+            return self.stop(StopReason.APPROACH_REFUSED)
+        return Verdict(target.copy())
+
     def retreat_target(self, theta_measured: NDArray, distance_m: float) -> NDArray | None:
         """Back-off target: the measured tip moved ``distance_m`` against the insertion.
 
@@ -224,6 +249,15 @@ class GuardedArm:
         """Stop the arm now for ``reason`` and latch it in the envelope."""
         self._arm.stop()
         return self._envelope.stop(reason)
+
+    def approach(self, theta_target: NDArray, speed_m_s: float) -> Verdict:
+        """Move linearly to ``theta_target`` (task frame) if the envelope allows the approach."""
+        verdict = self._envelope.check_approach(theta_target, speed_m_s)
+        if verdict.allowed:
+            self._arm.move_to(self._task_frame.tcp_pose(verdict.theta), speed_m_s)
+        else:
+            self._arm.stop()
+        return verdict
 
     def retreat(self, distance_m: float) -> bool:
         """After a stop: back off along the insertion axis; False when it could not."""

@@ -145,3 +145,33 @@ def test_retreat_moves_back_along_insertion_and_refuses_bad_measurements():
     arm.pose = np.full(6, np.nan)
     assert not guarded.retreat(0.003)
     assert arm.calls[-1] == ("stop", None)
+
+
+def test_approach_moves_only_within_the_corridor_above_the_start():
+    arm = RecordingArm()
+    guarded = _guarded(arm)
+    above = np.array([0.0, -0.05, 0.0, 0.0, 0.0, 0.0])  # 50 mm back along the axis
+    assert guarded.approach(above, 0.02).allowed
+    kind, (pose, speed_m_s) = arm.calls[-1]
+    assert kind == "move_to" and speed_m_s == 0.02
+    np.testing.assert_allclose(pose[:3], arm.pose[:3] + np.array([0.0, 0.0, 0.05]), atol=1e-12)
+    assert guarded.approach(np.zeros(6), 0.01).allowed
+
+
+@pytest.mark.parametrize(
+    ("target", "speed_m_s", "reason"),
+    [
+        ([0.0, 0.001, 0, 0, 0, 0], 0.01, StopReason.APPROACH_REFUSED),  # deeper than the start
+        ([0.0, -0.3, 0, 0, 0, 0], 0.01, StopReason.APPROACH_REFUSED),  # too far back
+        ([0.02, -0.05, 0, 0, 0, 0], 0.01, StopReason.APPROACH_REFUSED),  # off the axis
+        ([0.0, -0.05, 0, 0, 0, 0], 0.5, StopReason.APPROACH_REFUSED),  # too fast
+        ([0.0, math.nan, 0, 0, 0, 0], 0.01, StopReason.NON_FINITE),
+    ],
+)
+def test_approach_refusals_stop_the_arm_and_latch(target, speed_m_s, reason):
+    arm = RecordingArm()
+    guarded = _guarded(arm)
+    assert guarded.approach(np.array(target, dtype=float), speed_m_s).reason is reason
+    assert arm.calls[-1] == ("stop", None)
+    assert not guarded.approach(np.zeros(6), 0.01).allowed
+    assert not any(kind == "move_to" for kind, _ in arm.calls)
