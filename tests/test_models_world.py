@@ -8,15 +8,17 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from control.frames import matrix_to_ur_pose
 from models.catalogue import InsertionObject
 from models.scene import ContactConfig, GraspCompliance
 from models.sim_arm import SimArm
-from models.sim_gelsight import SimGelSight, SimGelSightConfig
+from models.sim_gelsight import SimGelSight, SimGelSightConfig, gel_homography
 from models.world import ServoConfig, SimWorld, servo_step
 from tactile.sensor import DeviceNotConnectedError, SensorTimeout
 from tactile.strain import StrainEstimator
+from tactile.tracker import apply_homography
 
 HOLE_M, PEG_M, DEPTH_M, BLOCK_M, PEG_LENGTH_M = 0.0104, 0.010, 0.015, 0.04, 0.04
 
@@ -205,3 +207,50 @@ def test_config_errors_name_the_field() -> None:
         SimGelSightConfig(frame_rate_hz=-1.0)
     with pytest.raises(ValueError, match="control_period_s"):
         ServoConfig(control_period_s=0.0)
+
+
+def _pad_offset(translation_m: tuple[float, ...], rotvec: tuple[float, ...]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = translation_m
+    return T
+
+
+def test_gel_homography_at_rest_is_identity() -> None:
+    H = gel_homography(np.eye(4), 0.01)
+    np.testing.assert_allclose(H, np.eye(3), atol=1e-12)
+
+
+def test_gel_homography_maps_slip_to_pixels_at_the_sensor_scale() -> None:
+    H = gel_homography(_pad_offset((0.001, -0.0005, 0.0), (0, 0, 0)), 0.01)
+    shift = apply_homography(H, np.array([[10.0, 20.0], [300.0, 200.0]])) - [[10, 20], [300, 200]]
+    np.testing.assert_allclose(shift, [[1 / 0.0634, -0.5 / 0.0634]] * 2, rtol=1e-9)
+
+
+def test_gel_homography_turns_twist_into_an_in_plane_rotation() -> None:
+    angle = 0.05
+    H = gel_homography(_pad_offset((0, 0, 0), (0, 0, angle)), 0.01)
+    centre = np.array([[159.5, 119.5]])
+    np.testing.assert_allclose(apply_homography(H, centre), centre, atol=1e-9)
+    np.testing.assert_allclose(H[:2, :2], Rotation.from_rotvec([0, 0, angle]).as_matrix()[:2, :2])
+    np.testing.assert_allclose(H[2, :2], 0.0, atol=1e-15)
+
+
+def test_gel_homography_turns_tilt_into_perspective() -> None:
+    H = gel_homography(_pad_offset((0, 0, 0), (0.02, 0, 0)), 0.01)
+    assert abs(H[2, 1]) > 1e-5  # tilt about pad x foreshortens along v
+    assert abs(H[2, 0]) < 1e-12
+
+
+def test_tilted_and_turned_target_still_takes_the_peg() -> None:
+    obj, pieces = peg_in_hole()
+    T_world_target = np.eye(4)
+    T_world_target[:3, :3] = Rotation.from_euler("zx", [40, 25], degrees=True).as_matrix()
+    T_world_target[:3, 3] = [0.3, -0.2, 0.1]
+    world = SimWorld(obj, pieces, T_world_target=T_world_target)
+    arm = SimArm(world)
+    arm.connect()
+    _push(world, arm, 0.0)
+    truth = world.ground_truth()
+    assert truth.insertion_depth_m == pytest.approx(DEPTH_M, abs=5e-4)
+    assert truth.lateral_error_m < 3e-4  # gravity now pulls sideways on the gel
