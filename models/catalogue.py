@@ -233,7 +233,7 @@ def get_object(
     if object_id in PAPER_IDS:
         from models import parametric
 
-        log.info("%s: AutoMate meshes not found, using the parametric stand-in", object_id)
+        log.warning("%s: AutoMate meshes not found, using a parametric stand-in", object_id)
         return parametric.stand_in(object_id, chamfer_mm=chamfer_mm or 0.0)
     valid = ", ".join(list_objects(assets_dir))
     raise UnknownObjectError(f"unknown object id {object_id!r}; valid ids: {valid}")

@@ -126,8 +126,8 @@ def _pin(
     length: float,
 ) -> SpringPin:
     return SpringPin(
-        tip_m=tuple(float(v) for v in tip),  # type: ignore[arg-type]
-        axis=tuple(float(v) for v in axis),  # type: ignore[arg-type]
+        tip_m=(float(tip[0]), float(tip[1]), float(tip[2])),
+        axis=(float(axis[0]), float(axis[1]), float(axis[2])),
         travel_m=travel,
         stiffness_n_per_m=PIN_STIFFNESS_N_PER_M,
         radius_m=radius,

@@ -19,7 +19,7 @@ import trimesh
 from numpy.typing import ArrayLike, NDArray
 
 from models.automate import grasp_near_top, surface_points
-from models.catalogue import STAND_IN, InsertionObject, Symmetry
+from models.catalogue import STAND_IN, Grasp, InsertionObject, SpringPin, Symmetry
 
 SIDES = 32  # polygon sides of round walls (0.5 % radius error between flats and corners)
 
@@ -158,15 +158,15 @@ def parametric_object(
     symmetry: Symmetry,
     kind: str = "parametric",
     inverse: bool = False,
-    **extra: object,
+    grasp: Grasp | None = None,
+    spring_pins: tuple[SpringPin, ...] = (),
 ) -> InsertionObject:
     """An InsertionObject whose convex pieces are the construction; grasp near the held top."""
     T_target_opening = np.eye(4)
     T_target_opening[:3, 3] = opening_m
     held_mesh = assemble(held)
-    grasp = extra.pop("grasp", None) or grasp_near_top(
-        surface_points(held_mesh), np.asarray(opening_m[:2])
-    )
+    if grasp is None:
+        grasp = grasp_near_top(surface_points(held_mesh), np.asarray(opening_m[:2]))
     return InsertionObject(
         object_id=object_id,
         name=name,
@@ -178,11 +178,11 @@ def parametric_object(
         chamfer_mm=chamfer_mm,
         symmetry=symmetry,
         kind=kind,
-        grasp=grasp,  # type: ignore[arg-type]
+        grasp=grasp,
         inverse=inverse,
         held_pieces=tuple(held),
         target_pieces=tuple(target),
-        **extra,  # type: ignore[arg-type]
+        spring_pins=spring_pins,
     )
 
 
@@ -226,13 +226,16 @@ def _hole_in_offset_plate(
 ) -> Pieces:
     """A plate spanning lo..hi (mm, x and y) with a round hole at the origin: a square block
     around the hole (sectors) and boxes for the rest of the plate."""
-    half = 2.0 * radius_m
-    pieces = bore(radius_m, square_outline(half, half), 0.0, height_m, chamfer_top_m=c)
     lo, hi = np.asarray(lo_mm) * MM, np.asarray(hi_mm) * MM
-    for x0, x1 in ((lo[0], -half), (half, hi[0])):
-        pieces.append(box((x0, lo[1], 0.0), (x1, hi[1], height_m)))
-    for y0, y1 in ((lo[1], -half), (half, hi[1])):
-        pieces.append(box((-half, y0, 0.0), (half, y1, height_m)))
+    half = min(2.0 * radius_m, *-lo, *hi)
+    if half < radius_m + 0.5 * MM:
+        raise ValueError("the plate's edge is too close to the hole")
+    pieces = bore(radius_m, square_outline(half, half), 0.0, height_m, chamfer_top_m=c)
+    boxes = [((x0, lo[1]), (x1, hi[1])) for x0, x1 in ((lo[0], -half), (half, hi[0]))]
+    boxes += [((-half, y0), (half, y1)) for y0, y1 in ((lo[1], -half), (half, hi[1]))]
+    for (x0, y0), (x1, y1) in boxes:
+        if x1 - x0 > 1e-6 and y1 - y0 > 1e-6:
+            pieces.append(box((x0, y0, 0.0), (x1, y1, height_m)))
     return pieces
 
 
