@@ -22,7 +22,14 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET
-from models.catalogue import GEL_HALF_SIZE_M, Grasp, InsertionObject, Symmetry, load_mesh_m
+from models.catalogue import (
+    GEL_HALF_SIZE_M,
+    Grasp,
+    InsertionObject,
+    Symmetry,
+    load_mesh_m,
+    opening_frame,
+)
 
 log = logging.getLogger(__name__)
 
@@ -70,15 +77,13 @@ def object_from_meshes(
         if depth_m <= 0:
             raise ValueError(f"{object_id}: no target material above the held part's tip")
     inverse = material_fraction(held, axis_xy, tip_z, tip_z + depth_m) < 0.5
-    T_target_opening = np.eye(4)
-    T_target_opening[:3, 3] = [axis_xy[0], axis_xy[1], tip_z + depth_m]
     log.debug("%s: axis %s, depth %.2f mm, inverse %s", object_id, axis_xy, depth_m * 1e3, inverse)
     return InsertionObject(
         object_id=object_id,
         name=name,
         held_mesh=held,
         target_mesh=target,
-        T_target_opening=T_target_opening,
+        T_target_opening=opening_frame([axis_xy[0], axis_xy[1], tip_z + depth_m]),
         depth_m=float(depth_m),
         geometry_source=geometry_source,
         chamfer_mm=chamfer_mm,

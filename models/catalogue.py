@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -163,6 +164,13 @@ class InsertionObject:
     @property
     def is_stand_in(self) -> bool:
         return STAND_IN in self.geometry_source
+
+
+def opening_frame(origin_m: Sequence[float]) -> NDArray:
+    """``T_target_opening`` for an opening at ``origin_m`` facing +z of the assembled frame."""
+    T = np.eye(4)
+    T[:3, 3] = origin_m
+    return T
 
 
 class UnknownObjectError(KeyError):

@@ -19,7 +19,14 @@ import trimesh
 from numpy.typing import ArrayLike, NDArray
 
 from models.automate import grasp_near_top, surface_points
-from models.catalogue import STAND_IN, Grasp, InsertionObject, SpringPin, Symmetry
+from models.catalogue import (
+    STAND_IN,
+    Grasp,
+    InsertionObject,
+    SpringPin,
+    Symmetry,
+    opening_frame,
+)
 
 SIDES = 32  # polygon sides of round walls (0.5 % radius error between flats and corners)
 
@@ -162,8 +169,6 @@ def parametric_object(
     spring_pins: tuple[SpringPin, ...] = (),
 ) -> InsertionObject:
     """An InsertionObject whose convex pieces are the construction; grasp near the held top."""
-    T_target_opening = np.eye(4)
-    T_target_opening[:3, 3] = opening_m
     held_mesh = assemble(held)
     if grasp is None:
         grasp = grasp_near_top(surface_points(held_mesh), np.asarray(opening_m[:2]))
@@ -172,7 +177,7 @@ def parametric_object(
         name=name,
         held_mesh=held_mesh,
         target_mesh=assemble(target),
-        T_target_opening=T_target_opening,
+        T_target_opening=opening_frame(opening_m),
         depth_m=depth_m,
         geometry_source=geometry_source,
         chamfer_mm=chamfer_mm,
