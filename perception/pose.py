@@ -30,6 +30,7 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from control.frames import invert
 from models.catalogue import InsertionObject, Symmetry
 from perception.cameras import RgbdFrame
 from perception.optional import import_optional
@@ -179,13 +180,6 @@ def prepare_model(
     )
 
 
-def _invert(T: NDArray) -> NDArray:
-    inverse = np.eye(4)
-    inverse[:3, :3] = T[:3, :3].T
-    inverse[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return inverse
-
-
 def fibonacci_hemisphere(count: int) -> NDArray:
     """``count`` unit vectors spread evenly over the hemisphere z < 0 (facing a camera)."""
     k = np.arange(count) + 0.5
@@ -219,13 +213,14 @@ def orientation_hypotheses(
     return rotations
 
 
-def _icp(
+def icp_point_to_plane(
     source: o3d.geometry.PointCloud,
     target: o3d.geometry.PointCloud,
     T_init: NDArray,
     max_distance_m: float,
     iterations: int,
 ) -> reg.RegistrationResult:
+    """Point-to-plane ICP (target normals) with a Tukey kernel as wide as the search."""
     estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max_distance_m))
     criteria = reg.ICPConvergenceCriteria(
         relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iterations
@@ -275,7 +270,7 @@ def visible_agreement(
     return agree / max(agree + contradict, 1)
 
 
-def _scene_coarse(points_cam: NDArray, config: IcpConfig) -> o3d.geometry.PointCloud:
+def scene_coarse_cloud(points_cam: NDArray, config: IcpConfig) -> o3d.geometry.PointCloud:
     """Voxel-downsampled scene with normals oriented towards the camera."""
     coarse = _cloud(points_cam).voxel_down_sample(config.coarse_voxel_m)
     if len(coarse.points) < 10:
@@ -315,13 +310,13 @@ def grid_hypotheses(
         T_cam_obj = np.eye(4)
         T_cam_obj[:3, :3] = R_cam_obj
         T_cam_obj[:3, 3] = centroid_cam - R_cam_obj @ visible_obj.mean(axis=0)
-        hypotheses.append(_invert(T_cam_obj))
+        hypotheses.append(invert(T_cam_obj))
     return hypotheses
 
 
 def _opening_faces_camera(T_obj_cam: NDArray, T_obj_opening: NDArray) -> bool:
     """Whether the opening's +z (out of the hole) points towards the camera."""
-    T_cam_opening = _invert(np.asarray(T_obj_cam)) @ T_obj_opening
+    T_cam_opening = invert(np.asarray(T_obj_cam)) @ T_obj_opening
     return bool(T_cam_opening[:3, 2] @ T_cam_opening[:3, 3] < 0)
 
 
@@ -331,7 +326,7 @@ def _score(
 ) -> float:
     """Scene points explained by the mesh x mesh surface confirmed by the depth image."""
     agreement = visible_agreement(
-        _invert(T_obj_cam), points_obj, normals_obj, depth_m, K, config.inlier_tolerance_m
+        invert(T_obj_cam), points_obj, normals_obj, depth_m, K, config.inlier_tolerance_m
     )
     return fitness * agreement
 
@@ -346,7 +341,7 @@ def _screen_and_refine(
     coarse_distance = 3.0 * config.coarse_voxel_m
     screened = []
     for T_obj_cam in hypotheses:
-        result = _icp(
+        result = icp_point_to_plane(
             scene_screen, model.coarse, T_obj_cam, coarse_distance, config.screen_iterations
         )
         if config.opening_faces_camera and not _opening_faces_camera(
@@ -361,8 +356,10 @@ def _screen_and_refine(
     screened.sort(key=lambda item: -item[0])
     best_T, best_score = np.eye(4), -1.0
     for _, T_obj_cam in screened[: config.refine_best]:
-        result = _icp(scene_medium, model.coarse, T_obj_cam, coarse_distance, 20)
-        result = _icp(scene_medium, model.fine, result.transformation, config.coarse_voxel_m, 20)
+        result = icp_point_to_plane(scene_medium, model.coarse, T_obj_cam, coarse_distance, 20)
+        result = icp_point_to_plane(
+            scene_medium, model.fine, result.transformation, config.coarse_voxel_m, 20
+        )
         score = _score(result.transformation, result.fitness, model.screen_points,
                        model.screen_normals, depth_m, K, config)
         if score > best_score:
@@ -381,7 +378,7 @@ def register_depth(
     rng = np.random.default_rng(config.seed)
     points_cam = backproject(depth_m, K, mask)
     scene = _cloud(points_cam)
-    scene_coarse = _scene_coarse(points_cam, config)
+    scene_coarse = scene_coarse_cloud(points_cam, config)
     scene_medium = _subset(
         scene.voxel_down_sample(config.medium_voxel_m), config.medium_points, rng
     )
@@ -401,10 +398,10 @@ def register_depth(
         if score_retry > score:
             T_obj_cam, score = T_retry, score_retry
     scene_fine = _subset(scene.voxel_down_sample(config.fine_voxel_m), config.max_scene_points, rng)
-    result = _icp(scene_fine, model.fine, T_obj_cam, config.inlier_tolerance_m, 30)
+    result = icp_point_to_plane(scene_fine, model.fine, T_obj_cam, config.inlier_tolerance_m, 30)
     score = _score(result.transformation, result.fitness, model.points, model.normals,
                    depth_m, K, config)
-    return _invert(np.asarray(result.transformation)), float(score)
+    return invert(np.asarray(result.transformation)), float(score)
 
 
 class IcpPoseEstimator(PoseEstimator):

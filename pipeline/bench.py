@@ -24,6 +24,7 @@ BENCHMARKS: dict[str, str] = {
     "gelsight-decode": "gelsight_decode",
     "esc": "esc",
     "sim": "sim",
+    "camera": "camera",
 }
 
 

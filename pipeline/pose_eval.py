@@ -117,10 +117,15 @@ def replay_samples(folder: Path, obj: InsertionObject, count: int) -> Iterator[S
             yield Sample(frame, poses[key], _prompt(poses[key], obj, frame.K))
 
 
-def effective_symmetry(obj: InsertionObject, points_obj: NDArray, floor_m: float) -> Symmetry:
-    """The catalogue's symmetry, or the one found in the mesh when the catalogue says none."""
+def target_symmetry(obj: InsertionObject, points_obj: NDArray) -> Symmetry:
+    """The catalogue's symmetry, or the one found in the mesh when the catalogue says none.
+
+    "Maps onto itself" is judged against how far two samplings of the same surface are apart.
+    """
     if obj.symmetry.order != 1:
         return obj.symmetry
+    other = _surface_points(obj.target_mesh, len(points_obj), seed=1)
+    floor_m = float(np.mean(cKDTree(points_obj).query(other)[0]))
     return detect_symmetry(points_obj, obj.T_target_opening, SYMMETRY_TOLERANCE_FACTOR * floor_m)
 
 
@@ -264,10 +269,7 @@ def _body(args: argparse.Namespace) -> int:
     obj = get_object(args.object)
     estimator = make_estimator(args.estimator)
     points_obj = _surface_points(obj.target_mesh, 20000, seed=0)
-    # how far apart two samplings of the same surface are: the scale of "maps onto itself"
-    floor_m = float(np.mean(cKDTree(points_obj).query(
-        _surface_points(obj.target_mesh, 20000, seed=1))[0]))
-    symmetry = effective_symmetry(obj, points_obj, floor_m)
+    symmetry = target_symmetry(obj, points_obj)
     log.info("%s: symmetry order %d (catalogue %d)", obj.object_id, symmetry.order,
              obj.symmetry.order)
     if args.replay is not None:

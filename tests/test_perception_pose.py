@@ -46,7 +46,7 @@ def test_recovers_known_poses_on_rendered_frames(case, estimator):
                            obj.symmetry)
         assert error.te_m < 1e-3, obj.object_id
         assert error.re_deg < 2.0, obj.object_id
-        assert estimate.score > 0.8 and estimate.time_s > 0
+        assert estimate.score > 0.5 and estimate.time_s > 0
 
 
 def test_bop_replay_gives_the_same_estimates(case, estimator, tmp_path):

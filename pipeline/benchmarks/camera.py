@@ -1,0 +1,125 @@
+"""Camera stage speed: a simulated D435 frame (target <= 50 ms at 848x480 RGB-D) and one ICP
+pose estimate (target <= 0.5 s on one core: run with ``OMP_NUM_THREADS=1``).
+
+Baselines in the same run: the bare ``mujoco.Renderer`` producing the same RGB and depth
+images (no camera placement, no noise), and the textbook Open3D pipeline (FPFH + RANSAC, then
+one point-to-plane ICP) on the same frames and masks; both estimators' median errors are
+reported so the speed is compared at the accuracy it buys.
+
+Example::
+
+    OMP_NUM_THREADS=1 estac-bench camera --object 00015 --samples 10 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import mujoco
+import numpy as np
+import open3d as o3d
+
+from control.frames import invert
+from models.catalogue import get_object
+from perception.metrics import pose_error
+from perception.pose import (
+    IcpConfig,
+    IcpPoseEstimator,
+    backproject,
+    global_hypothesis,
+    icp_point_to_plane,
+    scene_coarse_cloud,
+)
+from perception.segmentation import DepthSegmenter
+from pipeline.pose_eval import sim_samples, target_symmetry
+
+TARGET_FRAME_MS = 50.0
+TARGET_ESTIMATE_S = 0.5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object", default="00015", help="catalogue id (00015)")
+    parser.add_argument("--samples", type=int, default=10, help="pose estimates (10)")
+    parser.add_argument("--frames", type=int, default=20, help="rendered frames timed (20)")
+
+
+def _median_ms(function, count: int) -> float:
+    times = []
+    for _ in range(count):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def _textbook_estimate(frame, mask, model, config: IcpConfig) -> np.ndarray:
+    """FPFH + RANSAC, then one point-to-plane ICP at the fine tolerance (T_cam_obj)."""
+    points_cam = backproject(frame.depth_m, frame.K, mask)
+    scene = scene_coarse_cloud(points_cam, config)
+    T_obj_cam = global_hypothesis(scene, model, config)
+    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
+    result = icp_point_to_plane(fine, model.fine, T_obj_cam, 3.0 * config.coarse_voxel_m, 30)
+    return invert(np.asarray(result.transformation))
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.samples < 1 or args.frames < 1:
+        raise ValueError("--samples and --frames must be >= 1")
+    obj = get_object(args.object)
+    samples = list(sim_samples(obj, args.samples, seed=0))
+
+    # frame time: SimRgbdCamera.read() against the bare renderer of the same images
+    from models.sim_camera import SimRgbdCamera
+    from models.viewing_scene import build_viewing_scene
+
+    model, data = build_viewing_scene(obj, np.eye(4))
+    camera = SimRgbdCamera(model, data, np.linalg.inv(samples[0].T_cam_target))
+    with camera, mujoco.Renderer(model, 480, 848) as renderer:
+        camera.read()
+        frame_ms = _median_ms(camera.read, args.frames)
+
+        def bare() -> None:
+            renderer.update_scene(data)
+            renderer.disable_depth_rendering()
+            renderer.render()
+            renderer.enable_depth_rendering()
+            renderer.render()
+
+        bare()
+        bare_ms = _median_ms(bare, args.frames)
+
+    estimator = IcpPoseEstimator()
+    prepared = estimator.prepared(obj)
+    symmetry = target_symmetry(obj, prepared.points)
+    segmenter = DepthSegmenter()
+    ours_s, ours_te, ours_re, base_s, base_te, base_re = [], [], [], [], [], []
+    for sample in samples:
+        mask = segmenter.segment(sample.frame, sample.prompt)
+        estimate = estimator.estimate(sample.frame, mask, obj)
+        error = pose_error(estimate.T_cam_obj, sample.T_cam_target, obj.T_target_opening,
+                           symmetry)
+        ours_s.append(estimate.time_s)
+        ours_te.append(error.te_m * 1e3)
+        ours_re.append(error.re_deg)
+        start = time.perf_counter()
+        T_base = _textbook_estimate(sample.frame, mask, prepared, estimator.config)
+        base_s.append(time.perf_counter() - start)
+        error = pose_error(T_base, sample.T_cam_target, obj.T_target_opening, symmetry)
+        base_te.append(error.te_m * 1e3)
+        base_re.append(error.re_deg)
+    return {
+        "object": obj.object_id,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
+        "sim_frame_ms": frame_ms,
+        "baseline_bare_render_ms": bare_ms,
+        "sim_frame_target_ms": TARGET_FRAME_MS,
+        "icp_estimate_s_median": float(np.median(ours_s)),
+        "icp_te_mm_median": float(np.median(ours_te)),
+        "icp_re_deg_median": float(np.median(ours_re)),
+        "baseline_textbook_s_median": float(np.median(base_s)),
+        "baseline_textbook_te_mm_median": float(np.median(base_te)),
+        "baseline_textbook_re_deg_median": float(np.median(base_re)),
+        "estimate_target_s": TARGET_ESTIMATE_S,
+    }
