@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from tactile.tracker import apply_homography, homography_from_corners, patch_corners
+from tactile.tracker import homography_from_corners, patch_corners
 
 GEL_SHAPE: tuple[int, int] = (240, 320)  # (rows, cols) of a tactile frame
 _MARKER_SPACING_PX = 26.0  # marker grid pitch at 320x240 (GelSight Mini: ~1.6 mm)
@@ -82,11 +82,20 @@ def make_gel_texture(
     return np.clip(texture, 20.0, 230.0).astype(np.float32)
 
 
-def warp_texture(texture: NDArray, H: NDArray) -> NDArray[np.float64]:
+def spline_coefficients(texture: NDArray) -> NDArray[np.float64]:
+    """Cubic-spline coefficients of ``texture``: pass them as ``spline=`` to render many frames
+    of one texture without refiltering it every time."""
+    return ndimage.spline_filter(np.asarray(texture, dtype=np.float64), order=3, mode="nearest")
+
+
+def warp_texture(
+    texture: NDArray, H: NDArray, *, spline: NDArray | None = None
+) -> NDArray[np.float64]:
     """The texture moved by ``H`` (template px -> frame px), float64, no sensor effects.
 
     Pixel ``q`` takes the cubic-spline value of ``texture`` at ``H^-1 q`` (float64
-    coordinates, so sub-pixel motion is exact up to the spline model).
+    coordinates, so sub-pixel motion is exact up to the spline model). ``spline``: the
+    texture's :func:`spline_coefficients`, if already computed.
     """
     H = np.asarray(H, dtype=np.float64)
     if H.shape != (3, 3) or not np.all(np.isfinite(H)):
@@ -94,12 +103,20 @@ def warp_texture(texture: NDArray, H: NDArray) -> NDArray[np.float64]:
     texture = np.asarray(texture)
     if texture.ndim != 2:
         raise ValueError(f"texture must be a 2-D grey image, got shape {texture.shape}")
+    if spline is None:
+        spline = spline_coefficients(texture)
+    elif spline.shape != texture.shape:
+        raise ValueError(f"spline must have the texture's shape {texture.shape}")
     rows, cols = texture.shape
-    y, x = np.mgrid[0:rows, 0:cols].astype(np.float64)
-    source = apply_homography(np.linalg.inv(H), np.stack([x.ravel(), y.ravel()], axis=1))
+    x = np.arange(cols, dtype=np.float64)[None, :]
+    y = np.arange(rows, dtype=np.float64)[:, None]
+    G = np.linalg.inv(H)  # frame px -> template px
+    w = G[2, 0] * x + G[2, 1] * y + G[2, 2]
+    source_x = (G[0, 0] * x + G[0, 1] * y + G[0, 2]) / w
+    source_y = (G[1, 0] * x + G[1, 1] * y + G[1, 2]) / w
     return ndimage.map_coordinates(
-        texture.astype(np.float64), [source[:, 1], source[:, 0]], order=3, mode="nearest"
-    ).reshape(rows, cols)
+        spline, [source_y, source_x], order=3, mode="nearest", prefilter=False
+    )
 
 
 def render_gel_frame(
@@ -111,16 +128,18 @@ def render_gel_frame(
     noise_sigma: float = 2.0,
     jpeg_quality: int | None = 90,
     rng: np.random.Generator | None = None,
+    spline: NDArray | None = None,
 ) -> NDArray[np.uint8]:
     """The texture as the sensor sees it after the gel moved by ``H`` (template -> frame px).
 
     Pixel ``q`` of the frame shows ``gain * texture(H^-1 q) + bias`` plus Gaussian noise of
     ``noise_sigma`` grey levels, rounded to uint8 and, unless ``jpeg_quality`` is None, passed
     through a JPEG encode/decode at that quality. ``rng`` is required when there is noise.
+    ``spline``: the texture's :func:`spline_coefficients`, to skip refiltering it.
     """
     if noise_sigma > 0 and rng is None:
         raise ValueError("rng is required when noise_sigma > 0")
-    values = warp_texture(texture, H)
+    values = warp_texture(texture, H, spline=spline)
     values = gain * values + bias
     if noise_sigma > 0:
         assert rng is not None
@@ -171,6 +190,7 @@ def press_and_wiggle_sequence(
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")
     rng = np.random.default_rng(seed)
     texture = make_gel_texture(seed)
+    spline = spline_coefficients(texture)
     corners0 = patch_corners(texture.shape, margin)
     displacements = _press_and_wiggle_displacements(n_frames, corners0, rng)
     peak = np.max(np.linalg.norm(displacements, axis=2))
@@ -191,6 +211,7 @@ def press_and_wiggle_sequence(
             noise_sigma=noise_sigma,
             jpeg_quality=jpeg_quality,
             rng=rng,
+            spline=spline,
         )
         yield SyntheticFrame(
             k, k / frame_rate_hz, image, H, corners, float(gains[k]), float(biases[k])

@@ -57,9 +57,12 @@ def patch_corners(shape: tuple[int, ...], margin: float = 0.1) -> NDArray[np.flo
 def apply_homography(H: NDArray, points: NDArray) -> NDArray[np.float64]:
     """Map (N, 2) points (x, y) through the 3x3 homography ``H``."""
     points = np.asarray(points, dtype=np.float64)
-    mapped = points @ H[:2, :2].T + H[:2, 2]
-    w = points @ H[2, :2] + H[2, 2]
-    return mapped / w[:, None]
+    x, y = points[:, 0], points[:, 1]
+    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    return np.stack(
+        [(H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w],
+        axis=1,
+    )
 
 
 def homography_from_corners(corners0: NDArray, corners: NDArray) -> NDArray[np.float64]:

@@ -10,6 +10,7 @@ from tactile.synthetic import (
     make_gel_texture,
     press_and_wiggle_sequence,
     render_gel_frame,
+    spline_coefficients,
     warp_texture,
 )
 from tactile.tracker import apply_homography, patch_corners
@@ -30,6 +31,16 @@ def test_contact_mask_changes_the_texture() -> None:
     assert (pressed - untouched)[inside].mean() > 10.0
     with pytest.raises(ValueError, match="contact"):
         make_gel_texture(1, contact=np.zeros((10, 10)))
+
+
+def test_precomputed_spline_renders_the_same_frame() -> None:
+    texture = make_gel_texture(6)
+    H = np.array([[1.002, 0.001, 0.7], [-0.001, 0.998, -1.3], [1e-6, 0.0, 1.0]])
+    np.testing.assert_array_equal(
+        warp_texture(texture, H, spline=spline_coefficients(texture)), warp_texture(texture, H)
+    )
+    with pytest.raises(ValueError, match="spline"):
+        warp_texture(texture, H, spline=np.zeros((4, 4)))
 
 
 def test_integer_shift_moves_pixels_exactly() -> None:
