@@ -66,16 +66,21 @@ def _push(world: SimWorld, arm: SimArm, lateral_m: float) -> None:
     world.advance(0.3)
 
 
-def test_scene_builds_steps_and_renders(world: SimWorld) -> None:
-    world.advance(0.2)
+def check_steps_and_renders(world: SimWorld) -> None:
+    """Stepping keeps the state finite; a small render of the opening is not blank."""
+    world.advance(0.1)
     assert np.isfinite(world.data.qpos).all() and np.isfinite(world.data.qvel).all()
     with mujoco.Renderer(world.model, 48, 64) as renderer:
         camera = mujoco.MjvCamera()
         camera.lookat[:] = world.T_world_opening[:3, 3]
-        camera.distance, camera.elevation = 0.3, -30.0
+        camera.distance, camera.elevation = 0.3, -35.0
         renderer.update_scene(world.data, camera)
         image = renderer.render()
-    assert image.shape == (48, 64, 3) and image.std() > 5  # not a blank frame
+    assert image.shape == (48, 64, 3) and image.std() > 5
+
+
+def test_scene_builds_steps_and_renders(world: SimWorld) -> None:
+    check_steps_and_renders(world)
 
 
 def test_held_object_hangs_on_the_gel_in_free_air(world: SimWorld) -> None:

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import pytest
 import trimesh
+from test_models_world import check_steps_and_renders
 
 from control.frames import matrix_to_ur_pose
 from models.catalogue import (
@@ -63,15 +63,7 @@ def _pushed(
 
 
 def _check_builds_steps_renders(obj: InsertionObject) -> None:
-    world = SimWorld(obj)
-    world.advance(0.1)
-    assert np.isfinite(world.data.qpos).all() and np.isfinite(world.data.qvel).all()
-    with mujoco.Renderer(world.model, 48, 64) as renderer:
-        camera = mujoco.MjvCamera()
-        camera.lookat[:] = world.T_world_opening[:3, 3]
-        camera.distance, camera.elevation = 0.3, -35.0
-        renderer.update_scene(world.data, camera)
-        assert renderer.render().std() > 5
+    check_steps_and_renders(SimWorld(obj))
 
 
 def _check_inserts_aligned(obj: InsertionObject) -> None:
