@@ -205,6 +205,28 @@ def test_grabber_returns_only_the_newest_unseen_frame(monkeypatch: pytest.Monkey
         sensor.read()
 
 
+def test_by_id_name_resolves_to_the_v4l2_device(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    device = tmp_path / "video7"
+    device.touch()
+    (tmp_path / "usb-GelSight_GelSight_Mini-video-index0").symlink_to(device)
+    monkeypatch.setattr(gelsight, "V4L_BY_ID", tmp_path)
+    opened: list[tuple[object, int]] = []
+
+    class RecordingCamera(FakeCamera):
+        def __init__(self, target, backend) -> None:
+            super().__init__(target, backend)
+            opened.append((target, backend))
+
+    monkeypatch.setattr(gelsight.cv2, "VideoCapture", RecordingCamera)
+    with GelSightMini(GelSightMiniConfig(device="usb-GelSight_GelSight_Mini-video-index0")):
+        pass
+    assert opened == [(str(device.resolve()), cv2.CAP_V4L2)]
+    with pytest.raises(ConnectionError, match="usb-GelSight_GelSight_Mini-video-index0"):
+        GelSightMini(GelSightMiniConfig(device="usb-Other-video-index0")).connect()
+
+
 class BusyCamera(FakeCamera):
     def read(self):
         return False, None
