@@ -87,7 +87,7 @@ def object_from_meshes(
         depth_m=float(depth_m),
         geometry_source=geometry_source,
         chamfer_mm=chamfer_mm,
-        symmetry=Symmetry(1),
+        symmetry=rotational_symmetry(target_pts, axis_xy),
         kind=kind,
         grasp=grasp_near_top(held_pts, axis_xy),
         inverse=inverse,
@@ -115,6 +115,29 @@ def mouth_z(held_pts: NDArray, target_pts: NDArray, axis_xy: NDArray) -> float:
     footprint = np.linalg.norm(held_pts[:, :2] - axis_xy, axis=1).max() + FOOTPRINT_MARGIN_M
     near_axis = np.linalg.norm(target_pts[:, :2] - axis_xy, axis=1) < footprint
     return float(target_pts[near_axis, 2].max())
+
+
+SYMMETRY_TOLERANCE_M = 0.5e-3  # 95th percentile of the rotated surface's distance to itself
+
+
+def rotational_symmetry(target_pts: NDArray, axis_xy: NDArray) -> Symmetry:
+    """The target's symmetry about the vertical axis through ``axis_xy``: continuous if three
+    unrelated angles map its surface onto itself, else the highest of 6, 4, 3, 2 that does."""
+    centred = target_pts - [axis_xy[0], axis_xy[1], 0.0]
+    tree = cKDTree(centred)
+
+    def maps_onto_itself(angle: float) -> bool:
+        c, s = np.cos(angle), np.sin(angle)
+        rotated = centred @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        distance, _ = tree.query(rotated[:: max(1, len(rotated) // 5000)])
+        return float(np.percentile(distance, 95)) < SYMMETRY_TOLERANCE_M
+
+    if all(maps_onto_itself(np.radians(a)) for a in (17.0, 53.0, 101.0)):
+        return Symmetry(0)
+    for order in (6, 4, 3, 2):
+        if maps_onto_itself(2 * np.pi / order):
+            return Symmetry(order)
+    return Symmetry(1)
 
 
 def vertical_crossings(mesh: trimesh.Trimesh, xy: NDArray) -> NDArray:

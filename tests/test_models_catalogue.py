@@ -18,6 +18,8 @@ needs_meshes = pytest.mark.skipif(
     not (SHARED / "00015").is_dir(), reason="AutoMate meshes not in ../shared/automate"
 )
 INVERSE = {"00340", "00296"}
+# the targets' symmetry about the axis as measured: a square block, a lobed base, a bar
+SYMMETRY = {"00015": 4, "00320": 1, "00340": 1, "00346": 1, "00296": 2}
 
 
 @pytest.fixture
@@ -85,6 +87,7 @@ def test_paper_ids_load_real_meshes(object_id):
     # the opening is on the axis both parts share (the meshes are centred on it)
     assert np.linalg.norm(obj.T_target_opening[:2, 3]) < 0.5e-3
     assert obj.T_target_tip[2, 3] == pytest.approx(obj.held_mesh.bounds[0, 2])
+    assert obj.symmetry.order == SYMMETRY[object_id]
     _assert_grasp_on_surface(obj)
 
 

@@ -41,7 +41,7 @@ def test_user_object_file_loads(tmp_path):
     assert obj.kind == "user" and obj.name == "my peg" and obj.chamfer_mm == 0.5
     assert obj.depth_m == pytest.approx(0.02)
     assert np.allclose(obj.T_target_opening[:3, 3], [0.0, 0.0, 0.02], atol=1e-4)
-    assert not obj.inverse
+    assert not obj.inverse and obj.symmetry.order == 0  # a tube: any angle
     assert obj.grasp is not None and obj.grasp.grip_width_m == pytest.approx(0.0064, abs=2e-4)
 
 
