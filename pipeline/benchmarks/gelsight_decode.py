@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.benchmarks.timing import median_ms
 from tactile.gelsight import GelSightMini, GelSightMiniConfig, decode_frame, reduction_factor
 from tactile.strain import StrainEstimator
 from tactile.synthetic import make_gel_texture
@@ -36,16 +36,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=30, help="timed decodes per method")
     parser.add_argument("--quality", type=int, default=90, help="JPEG quality of the frame")
     parser.add_argument("--video-frames", type=int, default=5, help="frames in the test video")
-
-
-def _median_ms(function: Callable[[], object], repeats: int) -> float:
-    function()  # warm up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def _mini_frame(seed: int, rng: np.random.Generator) -> NDArray[np.uint8]:
@@ -95,9 +85,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     reduced = decode_frame(jpeg, OUTPUT_SIZE, factor)
     estimator = StrainEstimator(reduced)
     video_ms, raw_buffers, video_reduction = _video_read_ms([image] * args.video_frames)
-    full_ms = _median_ms(lambda: _full_decode(jpeg), args.repeats)
-    reduced_ms = _median_ms(lambda: decode_frame(jpeg, OUTPUT_SIZE, factor), args.repeats)
-    to_strain_ms = _median_ms(
+    full_ms = median_ms(lambda: _full_decode(jpeg), args.repeats)
+    reduced_ms = median_ms(lambda: decode_frame(jpeg, OUTPUT_SIZE, factor), args.repeats)
+    to_strain_ms = median_ms(
         lambda: estimator.update(decode_frame(jpeg, OUTPUT_SIZE, factor)), args.repeats
     )
     return {
