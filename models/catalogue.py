@@ -16,6 +16,11 @@ Ids: the paper's five AutoMate assemblies (``PAPER_IDS``), every other AutoMate 
 are found (``find_assets_dir``), and the locks ``L1``-``L4``. Without the AutoMate meshes the
 paper ids are parametric stand-ins built from the published dimensions; their ``name`` and
 ``geometry_source`` say so.
+
+Chamfers (``chamfer_mm``: 0 = as released, the paper used ``PAPER_CHAMFER_MM``) go on the
+opening's edge and the held part's tip. Parametric objects and locks are built with them; for
+mesh objects ``models.collision`` cuts them into the convex collision pieces, and the visual
+meshes stay as released (a 0.7 mm bevel is below what the camera resolves).
 """
 
 from __future__ import annotations
@@ -135,7 +140,7 @@ class InsertionObject:
     T_target_opening: NDArray  # (4, 4), see module docstring
     depth_m: float  # how far the held part travels from the mouth to fully inserted
     geometry_source: str  # e.g. "automate:/path/00015", "stand-in (parametric)", "parametric"
-    chamfer_mm: float = 0.0
+    chamfer_mm: float = 0.0  # on the opening's edge and the tip (collision pieces)
     symmetry: Symmetry = field(default_factory=Symmetry)
     kind: str = "automate"  # "automate", "lock", "user", "parametric"
     grasp: Grasp | None = None  # where the pads hold the held part
