@@ -2,11 +2,12 @@
 pushed straight along the axis; is blocked when started 2 mm off (the hole is real).
 
 The paper's five ids run as their parametric stand-ins and the locks as built (convex by
-construction, fast); the AutoMate meshes and a user's YAML object need a CoACD decomposition
-(15-80 s each, cached) and are opt-in (slow). The off-axis check holds the grasp's rotation
-stiff (NOTES.md: on a soft grasp a part tilts over the rim). Lock faces that slope toward the
-keyway funnel a key started 2 mm off into it on the sloping side, so locks are checked in the
-directions where the face does not (found with this very test; see BLOCKED_DIRECTIONS).
+construction, fast). A user's YAML object (a peg and a socket mesh) is decomposed with CoACD
+(~12 s, into a temporary cache); the AutoMate meshes take 15-80 s each and are opt-in (slow).
+The off-axis check holds the grasp's rotation stiff (NOTES.md: on a soft grasp a part tilts
+over the rim). Lock faces that slope toward the keyway funnel a key started 2 mm off into it
+on the sloping side, so locks are checked in the directions where the face does not (found
+with this very test; see BLOCKED_DIRECTIONS).
 """
 
 from __future__ import annotations
@@ -133,7 +134,6 @@ def _socket_with_square_hole(half_block_m: float, half_hole_m: float, height_m: 
     return mesh
 
 
-@pytest.mark.slow
 def test_user_object_from_yaml_in_the_world(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
