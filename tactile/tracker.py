@@ -126,13 +126,65 @@ class _Level:
     S_inv: NDArray[np.float64]
     size: tuple[int, int]  # (width, height) of the sampled patch grid
     T_template_grid: NDArray[np.float64]  # 3x3: patch grid (u, v) -> template level px
-    corners0: NDArray[np.float64]  # (4, 2) corners at this level
-    template: NDArray[np.float32]  # (height, width) template patch
     projector: NDArray[np.float32]  # (9, N): solve rows (8), centred template
     solve_template: NDArray[np.float64]  # (8,) solve rows applied to the template
     template_energy: float  # sum of the centred template squared
-    template_mean: float
     corner_to_h: NDArray[np.float64]  # (8, 8) corner displacements -> dH (first order)
+
+
+def _to_grey_float(image: NDArray, expected: tuple[int, int]) -> NDArray[np.float32]:
+    """``image`` as float32 grey, after checking it is a grey or BGR image of ``expected``."""
+    shape_text = f"{expected}"
+    image = np.asarray(image)
+    dims_ok = image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)
+    if not dims_ok or image.shape[:2] != expected:
+        raise ValueError(
+            f"expected a {shape_text} grey or {shape_text[:-1]}, 3) BGR frame, got shape "
+            f"{image.shape}"
+        )
+    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise ValueError(
+            f"expected a {shape_text} frame of dtype uint8, uint16, float32 or float64, "
+            f"got {image.dtype}"
+        )
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return image.astype(np.float32, copy=False)
+
+
+def _build_level(image: NDArray[np.float32], scale: float, corners0: NDArray) -> _Level:
+    """Precompute one pyramid level from the template image at that level."""
+    corners0 = corners0 * scale
+    x0, y0 = (int(np.ceil(v - 1e-9)) for v in corners0[0])
+    x1, y1 = (int(np.floor(v + 1e-9)) for v in corners0[2])
+    width, height = x1 - x0, y1 - y0
+    T_template_grid = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    template = image[y0:y1, x0:x1].astype(np.float64).ravel()
+    gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=1, scale=0.5)[y0:y1, x0:x1].ravel()
+    gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=1, scale=0.5)[y0:y1, x0:x1].ravel()
+    v, u = np.mgrid[y0:y1, x0:x1]
+    points = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
+    J, corner_to_h = corner_jacobian(points, corners0)
+    steepest = gx[:, None] * J[:, 0, :] + gy[:, None] * J[:, 1, :]  # (N, 8)
+    hessian = steepest.T @ steepest
+    if np.linalg.cond(hessian) > 1e12:
+        raise ValueError("template has too little texture to track (singular Hessian)")
+    solve = np.linalg.solve(hessian, steepest.T)  # (8, N)
+    # Zero-mean rows make the update blind to the frame's bias (mean level).
+    solve -= solve.mean(axis=1, keepdims=True)
+    centred = template - template.mean()
+    projector = np.vstack([solve, centred]).astype(np.float32)
+    return _Level(
+        scale=scale,
+        S=np.diag([scale, scale, 1.0]),
+        S_inv=np.diag([1.0 / scale, 1.0 / scale, 1.0]),
+        size=(width, height),
+        T_template_grid=T_template_grid,
+        projector=np.ascontiguousarray(projector),
+        solve_template=solve @ template,
+        template_energy=float(centred @ centred),
+        corner_to_h=corner_to_h,
+    )
 
 
 class HomographyTracker:
@@ -143,7 +195,8 @@ class HomographyTracker:
 
     Keyword options: ``levels`` pyramid levels (3: inter-frame motion up to ~8 px),
     ``blur_sigma_px`` Gaussian pre-blur of template and frames, ``tolerance_px`` stop when
-    no corner moves more than this in an update, ``max_iterations`` per level,
+    no corner moves more than this in an update (or the next update, extrapolated from the
+    contraction of the last two, would not), ``max_iterations`` per level,
     ``min_correlation`` the normalised correlation below which tracking counts as lost.
     """
 
@@ -202,16 +255,18 @@ class HomographyTracker:
                 f"template must be a (H, W) grey or (H, W, 3) BGR image, got shape "
                 f"{np.shape(template)}"
             )
-        self._shape = (int(np.shape(template)[0]), int(np.shape(template)[1]))
+        shape = (int(np.shape(template)[0]), int(np.shape(template)[1]))
         min_side = 16 * 2 ** (self.levels - 1)
-        if min(self._shape) < min_side:
+        if min(shape) < min_side:
             raise ValueError(
                 f"template must be at least {min_side} px a side for "
-                f"{self.levels} levels, got {self._shape}"
+                f"{self.levels} levels, got {shape}"
             )
-        pyramid = self._pyramid(template)
-        self._corners0 = patch_corners(self._shape, self.margin)
-        self._levels = [self._build_level(img, 0.5**k) for k, img in enumerate(pyramid)]
+        corners0 = patch_corners(shape, self.margin)
+        pyramid = self._pyramid(template, shape)
+        levels = [_build_level(img, 0.5**k, corners0) for k, img in enumerate(pyramid)]
+        # assigned last: a template that fails leaves the tracker as it was
+        self._shape, self._corners0, self._levels = shape, corners0, levels
         self._H_levels = [np.eye(3)] * self.levels
 
     def update(self, frame: NDArray) -> NDArray[np.float64]:
@@ -221,10 +276,10 @@ class HomographyTracker:
         frame no longer matches the template; ``ValueError`` for a frame of the wrong
         shape or dtype.
         """
-        pyramid = self._pyramid(frame)
+        pyramid = self._pyramid(frame, self._shape)
         # Each level keeps its own last estimate: a coarse level's fixed point is biased by
         # aliasing (up to ~0.2 px), so it passes down only the inter-frame motion it saw,
-        # not its absolute estimate -- the finer level then starts within ~0.01 px.
+        # not its absolute estimate -- the finer level then starts a few 0.01 px off.
         # Intermediate levels are skipped when the coarsest one saw little motion: the full
         # resolution converges from there on its own (it does from ~10 px on a gel texture).
         estimates = list(self._H_levels)
@@ -243,70 +298,14 @@ class HomographyTracker:
 
     # -- internals ----------------------------------------------------------------------
 
-    def _pyramid(self, image: NDArray) -> list[NDArray[np.float32]]:
-        grey = self._to_grey_float(image)
+    def _pyramid(self, image: NDArray, shape: tuple[int, int]) -> list[NDArray[np.float32]]:
+        grey = _to_grey_float(image, shape)
         if self.blur_sigma_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), self.blur_sigma_px)
         pyramid = [grey]
         for _ in range(self.levels - 1):
             pyramid.append(cv2.pyrDown(pyramid[-1]))
         return pyramid
-
-    def _to_grey_float(self, image: NDArray) -> NDArray[np.float32]:
-        expected = getattr(self, "_shape", None)
-        shape_text = "(H, W)" if expected is None else f"{expected}"
-        image = np.asarray(image)
-        dims_ok = image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)
-        if not dims_ok or (expected is not None and image.shape[:2] != expected):
-            raise ValueError(
-                f"expected a {shape_text} grey or {shape_text[:-1]}, 3) BGR frame, got shape "
-                f"{image.shape}"
-            )
-        if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
-            raise ValueError(
-                f"expected a {shape_text} frame of dtype uint8, uint16, float32 or float64, "
-                f"got {image.dtype}"
-            )
-        if image.ndim == 3:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        return image.astype(np.float32, copy=False)
-
-    def _build_level(self, image: NDArray[np.float32], scale: float) -> _Level:
-        corners0 = self._corners0 * scale
-        x0, y0 = (int(np.ceil(v - 1e-9)) for v in corners0[0])
-        x1, y1 = (int(np.floor(v + 1e-9)) for v in corners0[2])
-        width, height = x1 - x0, y1 - y0
-        T_template_grid = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-        template = image[y0:y1, x0:x1].astype(np.float64).ravel()
-        gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=1, scale=0.5)[y0:y1, x0:x1].ravel()
-        gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=1, scale=0.5)[y0:y1, x0:x1].ravel()
-        v, u = np.mgrid[y0:y1, x0:x1]
-        points = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
-        J, corner_to_h = corner_jacobian(points, corners0)
-        steepest = gx[:, None] * J[:, 0, :] + gy[:, None] * J[:, 1, :]  # (N, 8)
-        hessian = steepest.T @ steepest
-        if np.linalg.cond(hessian) > 1e12:
-            raise ValueError("template has too little texture to track (singular Hessian)")
-        solve = np.linalg.solve(hessian, steepest.T)  # (8, N)
-        # Zero-mean rows make the update blind to the frame's bias (mean level).
-        solve -= solve.mean(axis=1, keepdims=True)
-        mean = float(template.mean())
-        centred = template - mean
-        projector = np.vstack([solve, centred]).astype(np.float32)
-        return _Level(
-            scale=scale,
-            S=np.diag([scale, scale, 1.0]),
-            S_inv=np.diag([1.0 / scale, 1.0 / scale, 1.0]),
-            size=(width, height),
-            T_template_grid=T_template_grid,
-            corners0=corners0,
-            template=image[y0:y1, x0:x1].copy(),
-            projector=np.ascontiguousarray(projector),
-            solve_template=solve @ template,
-            template_energy=float(centred @ centred),
-            template_mean=mean,
-            corner_to_h=corner_to_h,
-        )
 
     def _register_level(
         self, level: _Level, image: NDArray[np.float32], H0: NDArray, *, final: bool

@@ -194,6 +194,10 @@ def test_bad_options_name_the_field(template: np.ndarray, kwargs: dict, field: s
         HomographyTracker(template, **kwargs)
 
 
-def test_textureless_template_is_rejected() -> None:
+def test_textureless_template_is_rejected_and_keeps_the_tracker(template: np.ndarray) -> None:
     with pytest.raises(ValueError, match="texture"):
         HomographyTracker(np.full(SHAPE, 128, np.uint8))
+    tracker = HomographyTracker(template)
+    with pytest.raises(ValueError, match="texture"):
+        tracker.reset(np.full((120, 160), 128, np.uint8))
+    np.testing.assert_allclose(tracker.update(template), patch_corners(SHAPE), atol=1e-6)
