@@ -10,6 +10,7 @@ from typing import ClassVar
 import cv2
 import numpy as np
 import pytest
+from contracts import TactileSensorContract
 
 from tactile import gelsight
 from tactile.gelsight import (
@@ -165,7 +166,7 @@ class FakeCamera:
         ]
         FakeCamera.instances.append(self)
 
-    def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
+    def isOpened(self) -> bool:
         return True
 
     def set(self, prop: int, value: float) -> bool:
@@ -238,3 +239,18 @@ def test_busy_device_is_one_connection_error(monkeypatch: pytest.MonkeyPatch) ->
     with pytest.raises(ConnectionError, match="no frames"):
         GelSightMini(config).connect()
     assert FakeCamera.instances[-1].released
+
+
+class TestGelSightMiniVideoContract(TactileSensorContract):
+    @pytest.fixture
+    def sensor(self, video) -> GelSightMini:
+        return GelSightMini(GelSightMiniConfig(device=str(video[0])))
+
+
+class TestGelSightMiniCameraContract(TactileSensorContract):
+    """The live path, with OpenCV's capture patched where the driver looks it up."""
+
+    @pytest.fixture
+    def sensor(self, monkeypatch: pytest.MonkeyPatch) -> GelSightMini:
+        monkeypatch.setattr(gelsight.cv2, "VideoCapture", FakeCamera)
+        return GelSightMini(GelSightMiniConfig(device=0))
