@@ -133,27 +133,6 @@ class SceneConfig:
     gravity_m_s2: float = 9.81
 
 
-def default_grasp(obj: InsertionObject) -> Grasp:
-    """Pads on the held part's flanks near its top, for objects whose catalogue has no grasp.
-
-    The pad normal is the opening's x axis and the pad's y axis points up the part (the
-    catalogue's ``Grasp`` convention), so pushing the part into the hole moves the head up the
-    image. The centre is on the insertion axis, 8 mm below the part's top (or at its middle for
-    short parts); the grip width is the part's extent along the normal there.
-    """
-    T_held_tcp = obj.T_target_tip
-    vertices_tcp = trimesh.transform_points(obj.held_mesh.vertices, np.linalg.inv(T_held_tcp))
-    z_low, z_top = float(vertices_tcp[:, 2].min()), float(vertices_tcp[:, 2].max())
-    z_pad = max(0.5 * (z_low + z_top), z_top - 0.008)
-    along_x = vertices_tcp[np.abs(vertices_tcp[:, 2] - z_pad) < 0.004, 0]
-    grip_width_m = float(np.ptp(along_x)) if along_x.size else 0.01
-    T_tcp_pad = np.eye(4)
-    # pad axes in TCP coordinates: x_pad = y_tcp, y_pad = z_tcp, z_pad = x_tcp (right-handed)
-    T_tcp_pad[:3, :3] = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    T_tcp_pad[:3, 3] = [0.0, 0.0, z_pad]
-    return Grasp(T_held_pad=T_held_tcp @ T_tcp_pad, grip_width_m=max(grip_width_m, 0.002))
-
-
 def quat_wxyz(R: NDArray) -> NDArray:
     """MuJoCo's quaternion order (w, x, y, z) of a rotation matrix."""
     return Rotation.from_matrix(R).as_quat(scalar_first=True)

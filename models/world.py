@@ -32,7 +32,6 @@ from models.scene import (
     ConvexPieces,
     SceneConfig,
     build_scene,
-    default_grasp,
     quat_wxyz,
 )
 
@@ -129,7 +128,7 @@ class SimWorld:
         (the object's own convex pieces, or its cached convex decomposition).
 
         ``T_world_tcp`` (the start tool pose) defaults to 20 mm above the opening, aligned;
-        ``grasp`` to the catalogue's (or ``models.scene.default_grasp``).
+        ``grasp`` to the catalogue's.
         """
         self.obj = obj
         self.T_world_target = np.eye(4) if T_world_target is None else np.array(T_world_target)
@@ -141,7 +140,10 @@ class SimWorld:
             from models.collision import collision_geometry
 
             pieces = collision_geometry(obj)
-        self.grasp = grasp or obj.grasp or default_grasp(obj)
+        chosen_grasp = grasp or obj.grasp
+        if chosen_grasp is None:
+            raise ValueError(f"{obj.object_id}: no grasp (where the pads hold it) given")
+        self.grasp = chosen_grasp
         self.servo_config = servo_config or ServoConfig()
         spec = build_scene(
             obj, pieces, self.grasp, self.T_world_target, np.asarray(T_world_tcp), scene_config

@@ -11,6 +11,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from control.frames import matrix_to_ur_pose
+from models.automate import grasp_frame
 from models.catalogue import InsertionObject
 from models.scene import ContactConfig, GraspCompliance
 from models.sim_arm import SimArm
@@ -40,9 +41,11 @@ def peg_in_hole() -> tuple[InsertionObject, SimpleNamespace]:
     held = _box([PEG_M, PEG_M, PEG_LENGTH_M], [0, 0, floor_z + PEG_LENGTH_M / 2])
     T_target_opening = np.eye(4)
     T_target_opening[2, 3] = top_z
+    # pads across x, centred 8 mm below the peg's top
+    grasp = grasp_frame(np.array([0.0, 0.0, floor_z + PEG_LENGTH_M - 0.008]), 0, PEG_M)
     obj = InsertionObject(
         "peg", "square peg (test)", held, trimesh.util.concatenate(target_pieces),
-        T_target_opening, DEPTH_M, "parametric (test)", kind="parametric",
+        T_target_opening, DEPTH_M, "parametric (test)", kind="parametric", grasp=grasp,
     )
     return obj, SimpleNamespace(held=[held], target=target_pieces)
 
