@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tactile.strain import StrainEstimator, StrainReading, strain_px
-from tactile.synthetic import make_gel_texture, render_gel_frame
+from tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
 from tactile.tracker import TrackingLost, patch_corners
 
 C0 = patch_corners((240, 320))
@@ -60,6 +60,25 @@ def test_deadband_and_abort_flag(texture: np.ndarray) -> None:
     np.testing.assert_allclose(large.corners_px, C0 + 6.0, atol=0.05)
     with pytest.raises(dataclasses.FrozenInstanceError):
         large.strain_px = 0.0  # type: ignore[misc]
+
+
+def test_strain_follows_ground_truth_through_a_press_and_wiggle() -> None:
+    frames = list(press_and_wiggle_sequence(30, seed=8, max_corner_motion_px=11.0))
+    estimator = StrainEstimator(frames[0].image)
+    truths = []
+    for frame in frames[1:]:
+        reading = estimator.update(frame.image)
+        truth_px = strain_px(frame.corners_px, C0)
+        truths.append(truth_px)
+        assert reading.raw_strain_px == pytest.approx(truth_px, abs=0.08)
+        if truth_px < 2.9:
+            assert reading.strain_px == 0.0
+        elif truth_px > 3.1:
+            assert reading.strain_px == reading.raw_strain_px
+        if abs(truth_px - 15.0) > 0.1:
+            assert reading.over_limit == (truth_px > 15.0)
+    # the sequence crosses the deadband and the abort threshold
+    assert min(truths) < 3.0 < 15.0 < max(truths)
 
 
 def test_custom_thresholds_and_reset(texture: np.ndarray) -> None:

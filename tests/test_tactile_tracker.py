@@ -5,6 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
 from tactile.tracker import (
@@ -75,6 +78,27 @@ def test_press_and_wiggle_accuracy(
     errors = [corner_rmse_px(tracker.update(f.image), f.corners_px) for f in frames[1:]]
     assert np.median(errors) <= median_limit_px
     assert np.max(errors) < 3 * median_limit_px
+
+
+_TEXTURE = make_gel_texture(seed=21)
+_TEMPLATE = render_gel_frame(_TEXTURE, np.eye(3), noise_sigma=0, jpeg_quality=None)
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    arrays(np.float64, (4, 2), elements=st.floats(-5.5, 5.5)),
+    st.floats(0.85, 1.15),
+    st.floats(-15, 15),
+)
+def test_any_corner_motion_within_range_is_recovered(
+    motion: np.ndarray, gain: float, bias: float
+) -> None:
+    """Random corner displacements (each up to ~7.8 px) under random LED gain and bias."""
+    c0 = patch_corners(SHAPE)
+    H = homography_from_corners(c0, c0 + motion)
+    frame = render_gel_frame(_TEXTURE, H, gain=gain, bias=bias, rng=np.random.default_rng(0))
+    corners = HomographyTracker(_TEMPLATE).update(frame)
+    assert np.abs(corners - (c0 + motion)).max() < 0.06
 
 
 @pytest.mark.parametrize("trial", range(4))
