@@ -114,20 +114,30 @@ def chamfer_pieces(
 def _sectors_clipped(
     piece: trimesh.Trimesh, edge: RoundEdge, chamfer_m: float
 ) -> list[trimesh.Trimesh]:
-    centre = np.array([*edge.axis_xy, 0.0])
-    step = 2 * np.pi / SIDES
     out = []
-    for k in range(SIDES):
+    for phi, sector in sectors(piece, edge.axis_xy):
+        clipped = clip_convex(sector, *edge.plane(phi, chamfer_m))
+        if clipped is not None:
+            out.append(clipped)
+    return out
+
+
+def sectors(
+    piece: trimesh.Trimesh, axis_xy: tuple[float, float] | NDArray, sides: int = SIDES
+) -> list[tuple[float, trimesh.Trimesh]]:
+    """The convex piece split into angular sectors about the vertical axis through
+    ``axis_xy``: (middle azimuth, sector) for each non-empty one."""
+    centre = np.array([axis_xy[0], axis_xy[1], 0.0])
+    step = 2 * np.pi / sides
+    out = []
+    for k in range(sides):
         lo, hi = k * step, (k + 1) * step
         sector: trimesh.Trimesh | None = piece
         for phi, sign in ((lo, -1.0), (hi, 1.0)):  # keep lo <= azimuth <= hi (step < pi)
             normal = sign * np.array([-np.sin(phi), np.cos(phi), 0.0])
             sector = clip_convex(sector, centre, normal) if sector is not None else None
-        if sector is None:
-            continue
-        sector = clip_convex(sector, *edge.plane(0.5 * (lo + hi), chamfer_m))
         if sector is not None:
-            out.append(sector)
+            out.append((0.5 * (lo + hi), sector))
     return out
 
 

@@ -30,7 +30,8 @@ from models.catalogue import InsertionObject
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = "1"  # bump when the decomposition or chamfer code changes its output
+CACHE_VERSION = "1"  # bump when the decomposition changes its output
+GEOMETRY_VERSION = "3"  # bump when the chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -66,14 +67,20 @@ def collision_geometry(
         return CollisionGeometry(list(obj.held_pieces), list(obj.target_pieces), "construction")
     params = params or CoacdParams()
     cache = (cache_dir or user_cache_dir()) / "collision"
-    key = _key(mesh_hash(obj.held_mesh), mesh_hash(obj.target_mesh), asdict(params), obj.chamfer_mm)
+    key = _key(
+        GEOMETRY_VERSION,
+        mesh_hash(obj.held_mesh),
+        mesh_hash(obj.target_mesh),
+        asdict(params),
+        obj.chamfer_mm,
+    )
     hit = (cache / f"{key}.npz").is_file()
 
     def compute() -> list[trimesh.Trimesh]:
         from models.chamfer import chamfer_pieces, mesh_edges
 
         held = decompose(obj.held_mesh, params, cache)
-        target = decompose(obj.target_mesh, params, cache)
+        target = trim_overlaps(held, decompose(obj.target_mesh, params, cache), obj.target_mesh)
         if obj.chamfer_mm > 0:
             target_edge, held_edge = mesh_edges(obj)
             held = chamfer_pieces(held, held_edge, obj.chamfer_mm * 1e-3)
@@ -108,6 +115,89 @@ def decompose(mesh: trimesh.Trimesh, params: CoacdParams, cache: Path) -> list[t
         return [trimesh.convex.convex_hull(np.asarray(v)) for v, _ in parts]
 
     return _cached(path, compute)
+
+
+def trim_overlaps(
+    held: list[trimesh.Trimesh],
+    target: list[trimesh.Trimesh],
+    target_mesh: trimesh.Trimesh,
+    margin_m: float = 2e-5,
+) -> list[trimesh.Trimesh]:
+    """Clip target pieces whose hulls bulge into the assembled held part.
+
+    A hull can cover a concave stretch of the real surface (a hole's wall) and so overlap the
+    plug although the meshes do not. Each such piece is cut by a plane just clear of the held
+    piece it overlaps: horizontal-radial (a wall) or vertical (a floor), whichever keeps the
+    most of the real target surface inside the piece; a piece spanning too wide an arc for one
+    plane is first split into angular sectors. A cut that would remove more than 5 % of the
+    real surface is not made (``check_clearance`` then reports the overlap).
+    """
+    from models.automate import surface_points
+    from models.chamfer import sectors
+
+    real = surface_points(target_mesh)
+    out: list[trimesh.Trimesh] = []
+    for piece in target:
+        todo = [piece]
+        for h in (_Convex(p) for p in held):
+            kept: list[trimesh.Trimesh] = []
+            for part in todo:
+                trimmed = _trim(part, h, real, margin_m)
+                if trimmed is _UNTRIMMED:
+                    sector_parts = sectors(part, h.points[:, :2].mean(axis=0))
+                    results = [_trim(s, h, real, margin_m) for _, s in sector_parts]
+                    if any(r is _UNTRIMMED for r in results):
+                        log.warning("a target piece overlaps the held part, cannot trim it")
+                        kept.append(part)
+                    else:
+                        kept += [r for r in results if r is not None]
+                elif trimmed is not None:
+                    kept.append(trimmed)
+            todo = kept
+        out += todo
+    return out
+
+
+_UNTRIMMED = trimesh.Trimesh()  # _trim's answer when no plane keeps the real surface
+
+
+def _trim(
+    piece: trimesh.Trimesh, held: _Convex, real: NDArray, margin_m: float
+) -> trimesh.Trimesh | None:
+    """``piece`` cut clear of ``held`` (None: nothing left), itself if they do not overlap,
+    or ``_UNTRIMMED``."""
+    from models.chamfer import clip_convex
+
+    t = _Convex(piece)
+    if not _overlap(t, held) > margin_m:
+        return piece
+    inside = real[t.depth(real) > -1e-5]
+    cut = _best_cut(inside, held, margin_m) if len(inside) else None
+    return _UNTRIMMED if cut is None else clip_convex(piece, *cut)
+
+
+def _overlap(a: _Convex, b: _Convex) -> float:
+    if (a.hi < b.lo).any() or (a.lo > b.hi).any():
+        return 0.0
+    return max(float(a.depth(b.points).max()), float(b.depth(a.points).max()))
+
+
+def _best_cut(inside: NDArray, held: _Convex, margin_m: float) -> tuple[NDArray, NDArray] | None:
+    """(point, normal) of the plane clear of ``held`` keeping most of ``inside``."""
+    radial = inside.mean(axis=0) - held.points.mean(axis=0)
+    radial[2] = 0.0
+    candidates = [np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])]
+    if np.linalg.norm(radial) > 1e-9:
+        candidates.insert(0, radial / np.linalg.norm(radial))
+    best: tuple[float, NDArray, NDArray] | None = None
+    for n in candidates:
+        offset = float((held.points @ n).max()) + margin_m
+        kept = float(np.mean(inside @ n >= offset - 1e-5))
+        if best is None or kept > best[0]:
+            best = (kept, n * offset, -n)
+    if best is None or best[0] < 0.95:
+        return None
+    return best[1], best[2]
 
 
 def mesh_hash(mesh: trimesh.Trimesh) -> str:
