@@ -30,7 +30,6 @@ import mujoco
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from models.catalogue import Grasp, InsertionObject, SpringPin
 
@@ -135,7 +134,9 @@ class SceneConfig:
 
 def quat_wxyz(R: NDArray) -> NDArray:
     """MuJoCo's quaternion order (w, x, y, z) of a rotation matrix."""
-    return Rotation.from_matrix(R).as_quat(scalar_first=True)
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=float).ravel())
+    return quat
 
 
 def _add_pieces(

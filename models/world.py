@@ -157,6 +157,7 @@ class SimWorld:
         self._T_pad_tcp = invert(self.T_tcp_pad)
         self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
         self._tool_vel = np.zeros(6)
+        self._tool_moving = False  # at rest on its target: no servo update needed
         self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
         self._target_quat = self.data.mocap_quat[self._tool_mocap].copy()
         # per control tick: time, then tool pos (3) + quat (4), held body pos (3) + xmat (9)
@@ -186,12 +187,7 @@ class SimWorld:
     def _control_tick(self) -> None:
         m = self._tool_mocap
         pos, quat = self.data.mocap_pos[m], self.data.mocap_quat[m]
-        at_rest = (
-            not self._tool_vel.any()
-            and np.array_equal(pos, self._target_pos)
-            and (np.array_equal(quat, self._target_quat))
-        )
-        if not at_rest:
+        if self._tool_moving:
             new_pos, new_quat, self._tool_vel = servo_step(
                 pos,
                 quat,
@@ -201,8 +197,9 @@ class SimWorld:
                 self.control_period_s,
                 self.servo_config,
             )
-            if float(np.linalg.norm(self._tool_vel)) < 1e-7:  # settled: snap and rest
+            if float(self._tool_vel @ self._tool_vel) < 1e-14:  # settled: snap and rest
                 self._tool_vel[:] = 0.0
+                self._tool_moving = False
                 new_pos, new_quat = self._target_pos, self._target_quat
             self.data.mocap_pos[m], self.data.mocap_quat[m] = new_pos, new_quat
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
@@ -232,15 +229,14 @@ class SimWorld:
         if float(np.dot(quat, self.data.mocap_quat[self._tool_mocap])) < 0:
             quat = -quat
         self._target_quat = quat
+        self._tool_moving = True
 
     def stop_tool(self) -> None:
         """Brake: the target becomes the current pose (the servo decelerates and holds)."""
         m = self._tool_mocap
         self._target_pos = self.data.mocap_pos[m].copy()
         self._target_quat = self.data.mocap_quat[m].copy()
-
-    def tool_settled(self) -> bool:
-        return not self._tool_vel.any()
+        self._tool_moving = True  # still has to brake
 
     # --- what the gel camera sees -----------------------------------------------------------
     def _head_offset(self, state: NDArray) -> NDArray:
@@ -252,16 +248,18 @@ class SimWorld:
         T_world_held = transform(state[10:19].reshape(3, 3), state[7:10])
         return invert(T_world_tool @ self.T_tcp_pad) @ T_world_held
 
-    def _state(self) -> NDArray:
+    def _state(self, out: NDArray | None = None) -> NDArray:
+        """Tool pos, quat, held body pos, xmat: the 19 numbers ``_head_offset`` needs."""
         m, b = self._tool_mocap, self._held_body
-        return np.concatenate(
-            [self.data.mocap_pos[m], self.data.mocap_quat[m], self.data.xpos[b], self.data.xmat[b]]
-        )
+        out = np.empty(19) if out is None else out
+        out[:3], out[3:7] = self.data.mocap_pos[m], self.data.mocap_quat[m]
+        out[7:10], out[10:] = self.data.xpos[b], self.data.xmat[b]
+        return out
 
     def _record_head_offset(self) -> None:
         row = self._history[self._history_count % HISTORY_LENGTH]
         row[0] = self.data.time
-        row[1:] = self._state()
+        self._state(row[1:])
         self._history_count += 1
 
     def head_offset_at(self, t_s: float) -> NDArray:

@@ -36,7 +36,7 @@ from control.frames import matrix_to_ur_pose
 from models.catalogue import get_object
 from models.sim_arm import SimArm
 from models.sim_camera import SimRgbdCamera
-from models.sim_gelsight import SimGelSight
+from models.sim_gelsight import SimGelSight, SimGelSightConfig
 from models.world import SimWorld
 from tactile.strain import StrainEstimator
 
@@ -91,17 +91,19 @@ def time_wiggling(world: SimWorld, sim_seconds: float, *, tactile: bool) -> dict
     arm = SimArm(world)
     arm.connect()
     depth_m = press_on_rim(world, arm)
-    gel = SimGelSight(world)
-    gel.connect()
-    estimator = StrainEstimator(gel.read().image) if tactile else None
-    period_s = 1.0 / gel.config.frame_rate_hz
+    gel = SimGelSight(world) if tactile else None
+    estimator = None
+    if gel is not None:
+        gel.connect()
+        estimator = StrainEstimator(gel.read().image)
+    period_s = 1.0 / SimGelSightConfig().frame_rate_hz
     t0_s, strain_px, frames, penetration_m = world.time_s, 0.0, 0, 0.0
     read_ms, track_ms = [], []
     wall0 = time.perf_counter()
     try:
         while world.time_s - t0_s < sim_seconds:
             arm.servo(wiggle_pose(world.T_world_opening, depth_m, world.time_s - t0_s))
-            if estimator is None:
+            if gel is None or estimator is None:
                 world.advance(period_s)
             else:
                 start = time.perf_counter()
