@@ -116,3 +116,20 @@ def test_clearance_check_fails_on_a_funnel(tmp_path, monkeypatch):
     report = collision.check_clearance(obj, wide)
     assert report.assembled_penetration_m <= report.tolerance_m
     assert report.offset_penetration_m <= report.tolerance_m and not report.ok
+
+
+def test_trim_overlaps_cuts_a_hull_that_bulges_into_the_plug(user_object):
+    from models.parametric import bore, hull, round_outline
+
+    target = bore(3.6e-3, round_outline(9e-3), 0.0, 0.02, sides=24)
+    phi = np.pi / 24  # the first sector's middle: a hull bridging a concave stretch
+    bulge = [3.0e-3 * np.cos(phi), 3.0e-3 * np.sin(phi), 0.01]
+    target[0] = hull(np.vstack([target[0].vertices, bulge]))
+    held = [user_object.held_mesh.convex_hull]
+    bulged = collision.CollisionGeometry(held, target, "test")
+    before = collision.check_clearance(user_object, bulged)
+    assert before.assembled_penetration_m > 1.5e-4
+    trimmed = collision.trim_overlaps(held, target, user_object.target_mesh)
+    after = collision.check_clearance(user_object, collision.CollisionGeometry(held, trimmed, "t"))
+    assert after.ok, after
+    assert np.allclose(trimmed[1].vertices, target[1].vertices)  # the others are untouched
