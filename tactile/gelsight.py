@@ -223,7 +223,7 @@ class GelSightMini(TactileSensor):
         self._grab_error = None
         self._latest, self._latest_seq, self._returned_seq = None, 0, 0
         if source.is_file:
-            self._pending = first
+            self._pending, self._replay_t_s = first, 0.0
         else:
             self._thread = threading.Thread(
                 target=self._grab_loop, name="gelsight-grabber", daemon=True
