@@ -27,7 +27,6 @@ from control.frames import invert, transform
 from models.catalogue import Grasp, InsertionObject
 from models.scene import (
     HELD_BODY,
-    TARGET_BODY,
     TOOL_BODY,
     ConvexPieces,
     SceneConfig,
@@ -150,9 +149,12 @@ class SimWorld:
         )
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        log.debug(
+            "world for %s: %d geoms, held part %.1f g", obj.object_id, self.model.ngeom,
+            1e3 * float(self.model.body(HELD_BODY).mass[0]),
+        )
         self._tool_mocap = int(self.model.body(TOOL_BODY).mocapid[0])
         self._held_body = self.model.body(HELD_BODY).id
-        self._target_body = self.model.body(TARGET_BODY).id
         self.T_tcp_pad = invert(obj.T_target_tip) @ self.grasp.T_held_pad
         self._T_pad_tcp = invert(self.T_tcp_pad)
         self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
