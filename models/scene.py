@@ -139,6 +139,34 @@ def quat_wxyz(R: NDArray) -> NDArray:
     return quat
 
 
+def _set_contact(geom: mujoco.MjsGeom, config: ContactConfig) -> None:
+    geom.friction = [config.friction, 0.005, 0.0001]
+    geom.solref = [config.solref_timeconst_s, config.solref_dampratio]
+    geom.solimp = list(config.solimp)
+    geom.condim = 4  # sliding + torsional friction
+
+
+def _add_mesh_geom(
+    spec: mujoco.MjSpec,
+    body: mujoco.MjsBody,
+    name: str,
+    mesh: trimesh.Trimesh,
+    T_body_mesh: NDArray,
+    rgba: Sequence[float],
+) -> mujoco.MjsGeom:
+    """A mesh geom on ``body`` whose vertices are ``mesh``'s mapped by ``T_body_mesh``."""
+    spec_mesh = spec.add_mesh()
+    spec_mesh.name = name
+    spec_mesh.uservert = trimesh.transform_points(mesh.vertices, T_body_mesh).ravel().tolist()
+    spec_mesh.userface = np.asarray(mesh.faces, dtype=int).ravel().tolist()
+    geom = body.add_geom()
+    geom.name = name
+    geom.type = mujoco.mjtGeom.mjGEOM_MESH
+    geom.meshname = name
+    geom.rgba = list(rgba)
+    return geom
+
+
 def _add_pieces(
     spec: mujoco.MjSpec,
     body: mujoco.MjsBody,
@@ -148,21 +176,10 @@ def _add_pieces(
     config: ContactConfig,
     rgba: Sequence[float],
 ) -> None:
-    """One colliding convex mesh geom per piece, vertices mapped into ``body``'s frame."""
+    """One colliding convex mesh geom per piece (MuJoCo collides each as its hull)."""
     for i, piece in enumerate(pieces):
-        mesh = spec.add_mesh()
-        mesh.name = f"{prefix}_{i}"
-        mesh.uservert = trimesh.transform_points(piece.vertices, T_body_mesh).ravel().tolist()
-        mesh.userface = np.asarray(piece.faces, dtype=int).ravel().tolist()
-        geom = body.add_geom()
-        geom.name = f"{prefix}_{i}"
-        geom.type = mujoco.mjtGeom.mjGEOM_MESH
-        geom.meshname = mesh.name
-        geom.friction = [config.friction, 0.005, 0.0001]
-        geom.solref = [config.solref_timeconst_s, config.solref_dampratio]
-        geom.solimp = list(config.solimp)
-        geom.condim = 4  # sliding + torsional friction
-        geom.rgba = list(rgba)
+        geom = _add_mesh_geom(spec, body, f"{prefix}_{i}", piece, T_body_mesh, rgba)
+        _set_contact(geom, config)
         geom.group = 3  # collision group: hidden by default, visual meshes are shown
 
 
@@ -174,18 +191,11 @@ def _add_visual(
     T_body_mesh: NDArray,
     rgba: Sequence[float],
 ) -> None:
-    spec_mesh = spec.add_mesh()
-    spec_mesh.name = name
-    spec_mesh.uservert = trimesh.transform_points(mesh.vertices, T_body_mesh).ravel().tolist()
-    spec_mesh.userface = np.asarray(mesh.faces, dtype=int).ravel().tolist()
-    spec_mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # meshes need not be closed
-    geom = body.add_geom()
-    geom.name = name
-    geom.type = mujoco.mjtGeom.mjGEOM_MESH
-    geom.meshname = name
+    """The part's full mesh, for the eye and the cameras only (no contact, no mass)."""
+    geom = _add_mesh_geom(spec, body, name, mesh, T_body_mesh, rgba)
+    spec.mesh(name).inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # need not be closed
     geom.contype = 0
     geom.conaffinity = 0
-    geom.rgba = list(rgba)
 
 
 def _set_held_inertia(body: mujoco.MjsBody, mesh: trimesh.Trimesh, T_body_mesh: NDArray) -> None:
@@ -263,9 +273,7 @@ def _add_spring_pins(
             *((pin.length_m - pin.radius_m) * axis).tolist(),
         ]
         geom.size = [pin.radius_m, 0.0, 0.0]
-        geom.friction = [config.friction, 0.005, 0.0001]
-        geom.solref = [config.solref_timeconst_s, config.solref_dampratio]
-        geom.solimp = list(config.solimp)
+        _set_contact(geom, config)
         geom.rgba = [0.8, 0.7, 0.3, 1.0]
 
 
@@ -324,8 +332,7 @@ def build_scene(
     table.size = list(TABLE_HALF_SIZE_M)
     table.pos = [0.0, 0.0, -TABLE_HALF_SIZE_M[2]]
     table.rgba = [0.55, 0.45, 0.35, 1.0]
-    table.solref = [contact.solref_timeconst_s, contact.solref_dampratio]
-    table.solimp = list(contact.solimp)
+    _set_contact(table, contact)
 
     target = spec.worldbody.add_body()
     target.name = TARGET_BODY
