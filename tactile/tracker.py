@@ -36,7 +36,6 @@ from numpy.typing import NDArray
 log = logging.getLogger(__name__)
 
 _EYE3 = np.eye(3)
-_NEXT_CORNER = np.array([1, 2, 3, 0])
 SKIP_LEVEL_BELOW_PX = 1.0  # inter-frame motion (full-resolution px) below which only the
 # coarsest and the finest level run
 COARSE_TOLERANCE_PX = 0.2  # full-resolution px; a coarse level only seeds the next
@@ -350,17 +349,19 @@ class HomographyTracker:
                     f"tracking lost: no convergence in {self.max_iterations} iterations "
                     f"(last update {step:.3g} px)"
                 )
-            self._check_correlation(level, warped)
+            self._check_correlation(level, warped, sums)
         return level.S_inv @ H @ level.S
 
-    def _check_correlation(self, level: _Level, warped: NDArray) -> None:
-        """Normalised cross-correlation of the last warped patch with the template."""
+    def _check_correlation(self, level: _Level, warped: NDArray, sums: NDArray) -> None:
+        """Normalised cross-correlation of the last warped patch with the template.
+
+        ``sums[8]`` (the centred template against this patch) is the covariance already.
+        """
         flat = warped.ravel()
-        centred = flat - flat.mean()
-        # float32 products: a float64 dot of this length runs multi-threaded in OpenBLAS
-        variance = float(np.vecdot(centred, centred))
-        covariance = float(np.vecdot(level.projector[8], centred))
-        correlation = covariance / math.sqrt(max(variance, 1e-12) * level.template_energy)
+        total = float(flat.sum())
+        # float32 product: a float64 dot of this length runs multi-threaded in OpenBLAS
+        variance = float(np.vecdot(flat, flat)) - total * total / flat.size
+        correlation = sums[8] / math.sqrt(max(variance, 1e-12) * level.template_energy)
         if not correlation >= self.min_correlation:
             raise TrackingLost(
                 f"tracking lost: correlation with the template {correlation:.2f} < "
@@ -368,20 +369,28 @@ class HomographyTracker:
             )
 
     def _motion_px(self, motion: NDArray) -> float:
-        """Largest displacement of a patch corner under the 3x3 ``motion``, px."""
-        moved = apply_homography(motion, self._corners0)
-        return float(np.max(np.abs(moved - self._corners0)))
+        """Largest coordinate change of a patch corner under the 3x3 ``motion``, px."""
+        h = motion.ravel().tolist()
+        largest = 0.0
+        for x, y in self._corners0.tolist():
+            w = h[6] * x + h[7] * y + h[8]
+            dx = (h[0] * x + h[1] * y + h[2]) / w - x
+            dy = (h[3] * x + h[4] * y + h[5]) / w - y
+            largest = max(largest, abs(dx), abs(dy))
+        return largest
 
     def _check_plausible(self, corners: NDArray) -> None:
+        """Raise ``TrackingLost`` for corners that are not finite, far outside the image or
+        no longer a convex quadrilateral in TL, TR, BR, BL order (plain floats: 4 points)."""
         rows, cols = self._shape
-        if not np.all(np.isfinite(corners)):
-            raise TrackingLost("tracking lost: non-finite corners")
-        if np.any(corners < -0.5 * self._corners0[0]) or np.any(
-            corners > np.array([cols, rows]) + 0.5 * self._corners0[0]
-        ):
-            raise TrackingLost("tracking lost: the patch left the image")
-        edges = corners[_NEXT_CORNER] - corners
-        following = edges[_NEXT_CORNER]
-        turns = edges[:, 0] * following[:, 1] - edges[:, 1] * following[:, 0]
-        if not np.all(turns > 0):
-            raise TrackingLost("tracking lost: the patch folded over")
+        slack_x, slack_y = (0.5 * v for v in self._corners0[0].tolist())
+        points = corners.tolist()
+        for x, y in points:
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise TrackingLost("tracking lost: non-finite corners")
+            if not (-slack_x <= x <= cols + slack_x and -slack_y <= y <= rows + slack_y):
+                raise TrackingLost("tracking lost: the patch left the image")
+        for i in range(4):
+            (x0, y0), (x1, y1), (x2, y2) = points[i], points[(i + 1) % 4], points[(i + 2) % 4]
+            if (x1 - x0) * (y2 - y1) - (y1 - y0) * (x2 - x1) <= 0:
+                raise TrackingLost("tracking lost: the patch folded over")
