@@ -37,6 +37,9 @@ TABLE_HALF_SIZE_M = (0.5, 0.5, 0.02)
 OFFSCREEN_SIZE_PX = (1280, 960)  # big enough for 848x480 RGB-D frames
 PLASTIC_DENSITY_KG_M3 = 1200.0
 BRASS_DENSITY_KG_M3 = 8500.0
+TARGET_RGBA = (0.7, 0.72, 0.75, 1.0)
+HELD_RGBA = (0.85, 0.55, 0.2, 1.0)
+PIECE_RGBA = (0.9, 0.4, 0.3, 0.5)  # collision pieces (group 3, hidden unless asked for)
 
 # Names looked up by models.world once the model is compiled.
 TOOL_BODY = "tool"
@@ -153,8 +156,11 @@ def _add_mesh_geom(
     mesh: trimesh.Trimesh,
     T_body_mesh: NDArray,
     rgba: Sequence[float],
-) -> mujoco.MjsGeom:
-    """A mesh geom on ``body`` whose vertices are ``mesh``'s mapped by ``T_body_mesh``."""
+    contact: ContactConfig | None,
+) -> None:
+    """A mesh geom on ``body``, vertices mapped by ``T_body_mesh``: a colliding convex piece
+    with ``contact`` (MuJoCo collides it as its hull), or with None a visual-only mesh (the
+    part as the eye and the cameras see it; no contact, no mass, need not be closed)."""
     spec_mesh = spec.add_mesh()
     spec_mesh.name = name
     spec_mesh.uservert = trimesh.transform_points(mesh.vertices, T_body_mesh).ravel().tolist()
@@ -164,38 +170,13 @@ def _add_mesh_geom(
     geom.type = mujoco.mjtGeom.mjGEOM_MESH
     geom.meshname = name
     geom.rgba = list(rgba)
-    return geom
-
-
-def _add_pieces(
-    spec: mujoco.MjSpec,
-    body: mujoco.MjsBody,
-    prefix: str,
-    pieces: Sequence[trimesh.Trimesh],
-    T_body_mesh: NDArray,
-    config: ContactConfig,
-    rgba: Sequence[float],
-) -> None:
-    """One colliding convex mesh geom per piece (MuJoCo collides each as its hull)."""
-    for i, piece in enumerate(pieces):
-        geom = _add_mesh_geom(spec, body, f"{prefix}_{i}", piece, T_body_mesh, rgba)
-        _set_contact(geom, config)
-        geom.group = 3  # collision group: hidden by default, visual meshes are shown
-
-
-def _add_visual(
-    spec: mujoco.MjSpec,
-    body: mujoco.MjsBody,
-    name: str,
-    mesh: trimesh.Trimesh,
-    T_body_mesh: NDArray,
-    rgba: Sequence[float],
-) -> None:
-    """The part's full mesh, for the eye and the cameras only (no contact, no mass)."""
-    geom = _add_mesh_geom(spec, body, name, mesh, T_body_mesh, rgba)
-    spec.mesh(name).inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # need not be closed
-    geom.contype = 0
-    geom.conaffinity = 0
+    if contact is None:
+        spec_mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        geom.contype = 0
+        geom.conaffinity = 0
+    else:
+        _set_contact(geom, contact)
+        geom.group = 3  # collision group: hidden by default, the visual mesh is shown
 
 
 def _set_held_inertia(body: mujoco.MjsBody, mesh: trimesh.Trimesh, T_body_mesh: NDArray) -> None:
@@ -338,8 +319,9 @@ def build_scene(
     target.name = TARGET_BODY
     target.pos = T_world_target[:3, 3].tolist()
     target.quat = quat_wxyz(T_world_target[:3, :3]).tolist()
-    _add_visual(spec, target, "target_visual", obj.target_mesh, np.eye(4), [0.7, 0.72, 0.75, 1])
-    _add_pieces(spec, target, "target", pieces.target, np.eye(4), contact, [0.5, 0.6, 0.9, 0.5])
+    _add_mesh_geom(spec, target, "target_visual", obj.target_mesh, np.eye(4), TARGET_RGBA, None)
+    for i, piece in enumerate(pieces.target):
+        _add_mesh_geom(spec, target, f"target_{i}", piece, np.eye(4), PIECE_RGBA, contact)
     _add_spring_pins(target, obj.spring_pins, contact)
 
     tool = spec.worldbody.add_body()
@@ -357,6 +339,7 @@ def build_scene(
     T_pad_held = np.linalg.inv(grasp.T_held_pad)
     _set_held_inertia(held, obj.held_mesh, T_pad_held)
     _add_compliance(held, config.compliance)
-    _add_visual(spec, held, "held_visual", obj.held_mesh, T_pad_held, [0.85, 0.55, 0.2, 1])
-    _add_pieces(spec, held, "held", pieces.held, T_pad_held, contact, [0.9, 0.4, 0.3, 0.5])
+    _add_mesh_geom(spec, held, "held_visual", obj.held_mesh, T_pad_held, HELD_RGBA, None)
+    for i, piece in enumerate(pieces.held):
+        _add_mesh_geom(spec, held, f"held_{i}", piece, T_pad_held, PIECE_RGBA, contact)
     return spec
