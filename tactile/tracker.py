@@ -326,19 +326,21 @@ class HomographyTracker:
             # np.vecdot runs on one thread; a BLAS matrix-vector product of this size
             # spawns threads (and stalls when the cores are busy).
             sums = np.vecdot(level.projector, warped.ravel()).astype(np.float64)
-            gain = sums[8] / level.template_energy
+            gain = float(sums[8]) / level.template_energy
+            if not gain > 1e-3:  # also catches NaN
+                raise TrackingLost(f"tracking lost: no match with the template (gain {gain:.3g})")
             dp = sums[:8] / gain - level.solve_template
+            previous, step = step, math.sqrt(float(np.max(dp[0::2] ** 2 + dp[1::2] ** 2)))
+            if not step < diverged:  # also catches NaN
+                raise TrackingLost(
+                    f"tracking lost: the update diverged ({step / level.scale:.3g} px)"
+                )
             # Compose with the inverse of the incremental warp I + D. A truncated series
             # (I - D + D^2) has the same fixed point (D = 0) and saves a 3x3 inversion.
             D = np.zeros(9)
             D[:8] = level.corner_to_h @ dp
             D = D.reshape(3, 3)
             H = H @ (_EYE3 - D + D @ D)
-            previous, step = step, math.sqrt(float(np.max(dp[0::2] ** 2 + dp[1::2] ** 2)))
-            if not (gain > 1e-3 and step < diverged):  # also catches NaN
-                raise TrackingLost(
-                    f"tracking lost: the update diverged (gain {gain:.3g}, step {step:.3g})"
-                )
             # Converged when this update, or the next one predicted from the contraction
             # seen so far (linear convergence: next ~ step * step / previous), is small.
             if step < tolerance or step * step < tolerance * previous:

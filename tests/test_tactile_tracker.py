@@ -175,9 +175,13 @@ def test_unrelated_frame_raises_tracking_lost_and_keeps_state(
     assert np.abs(tracker.update(good) - first).max() < 1e-3
 
 
-def test_nan_frame_raises_tracking_lost_not_nan(template: np.ndarray) -> None:
+@pytest.mark.parametrize("kind", ["nan", "black", "saturated"])
+def test_degenerate_frame_raises_tracking_lost_not_nan(template: np.ndarray, kind: str) -> None:
     frame = template.astype(np.float32)
-    frame[100:140, 100:200] = np.nan
+    if kind == "nan":
+        frame[100:140, 100:200] = np.nan
+    else:
+        frame[:] = 0.0 if kind == "black" else 255.0
     with pytest.raises(TrackingLost):
         HomographyTracker(template).update(frame)
 
