@@ -1,0 +1,184 @@
+"""The devices of a trial: the only part of the pipeline that differs between sim and robot.
+
+``Devices`` holds an arm, a tactile sensor, an RGB-D camera and the hand-eye transform; the
+hardware set has no ground truth. ``SimDevices`` adds ground truth from the MuJoCo world,
+for judging only: the controllers never see it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from control.arm import Arm
+from control.frames import invert, ur_pose_to_matrix
+from models.catalogue import InsertionObject
+from perception.cameras import RgbdCamera, RgbdFrame
+from tactile.sensor import TactileSensor
+
+log = logging.getLogger(__name__)
+
+HOME_ABOVE_M = 0.10  # the simulated tool waits this far above the opening ...
+HOME_ASIDE_M = 0.12  # ... and this far to the side, out of the camera's view
+TARGET_XY_RANGE_M = 0.03  # the simulated target stands within this of the table centre
+
+
+@dataclass
+class Devices:
+    """Connected together, disconnected in reverse order (the arm stops first)."""
+
+    arm: Arm
+    tactile: TactileSensor
+    camera: RgbdCamera
+    T_tcp_cam: NDArray  # hand-eye calibration: the camera in the TCP frame
+    prompt_px: tuple[float, float] | None = None  # the operator's click on the target
+    _connected: list[object] = field(default_factory=list, repr=False)
+
+    def operator_click(self, frame: RgbdFrame) -> tuple[float, float] | None:
+        """Where the operator points at the target (None: the segmenter picks the centre)."""
+        return self.prompt_px
+
+    # Ground truth: none on hardware.
+    def ground_truth_T_cam_target(self, tcp_pose_at_capture: NDArray) -> NDArray | None:
+        return None
+
+    def ground_truth_T_base_opening(self) -> NDArray | None:
+        return None
+
+    def true_insertion_depth_m(self) -> float | None:
+        return None
+
+    def __enter__(self) -> Devices:
+        try:
+            for device in (self.arm, self.tactile, self.camera):
+                device.connect()
+                self._connected.append(device)
+        except BaseException:
+            self._disconnect()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._disconnect()
+
+    def _disconnect(self) -> None:
+        while self._connected:
+            device = self._connected.pop()
+            try:
+                device.disconnect()  # type: ignore[attr-defined]
+            except Exception:  # keep releasing the others
+                log.exception("could not disconnect %s", type(device).__name__)
+
+
+@dataclass
+class SimDevices(Devices):
+    """The MuJoCo twins; ``world`` answers the ground-truth questions."""
+
+    world: object = None  # models.world.SimWorld (typed loosely: mujoco loads lazily)
+
+    def operator_click(self, frame: RgbdFrame) -> tuple[float, float] | None:
+        """The simulated operator clicks the opening's centre, as SAM2 was prompted in the paper."""
+        T_cam_opening = invert(self.camera.T_world_cam) @ self.world.T_world_opening
+        u, v, w = frame.K @ T_cam_opening[:3, 3]
+        return float(u / w), float(v / w)
+
+    def ground_truth_T_cam_target(self, tcp_pose_at_capture: NDArray) -> NDArray | None:
+        T_base_cam = ur_pose_to_matrix(tcp_pose_at_capture) @ self.T_tcp_cam
+        return invert(T_base_cam) @ self.world.T_world_target
+
+    def ground_truth_T_base_opening(self) -> NDArray | None:
+        return self.world.T_world_opening.copy()
+
+    def true_insertion_depth_m(self) -> float | None:
+        return self.world.ground_truth().insertion_depth_m
+
+
+def _random_target_pose(rng: np.random.Generator) -> NDArray:
+    """Upright on the table, anywhere near the centre, any heading."""
+    yaw = rng.uniform(-np.pi, np.pi)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]]
+    T[:2, 3] = rng.uniform(-TARGET_XY_RANGE_M, TARGET_XY_RANGE_M, 2)
+    return T
+
+
+def build_sim_devices(obj: InsertionObject, seed: int) -> SimDevices:
+    """A seeded MuJoCo world with the target at a random pose, the tool waiting aside, and a
+    wrist camera placed by the paper's protocol (``perception.protocol``)."""
+    from models.sim_arm import SimArm
+    from models.sim_camera import SimCameraConfig, SimRgbdCamera
+    from models.sim_gelsight import SimGelSight, SimGelSightConfig
+    from models.world import SimWorld
+    from perception.protocol import sample_camera_poses
+
+    rng = np.random.default_rng(seed)
+    T_world_target = _random_target_pose(rng)
+    T_world_opening = T_world_target @ np.asarray(obj.T_target_opening, dtype=float)
+    T_world_home = T_world_opening.copy()
+    T_world_home[:3, 3] += (
+        HOME_ABOVE_M * T_world_opening[:3, 2] + HOME_ASIDE_M * T_world_opening[:3, 0]
+    )
+    world = SimWorld(obj, T_world_target=T_world_target, T_world_tcp=T_world_home)
+    camera = SimRgbdCamera(world.model, world.data, np.eye(4), config=SimCameraConfig(seed=seed))
+    corners_world = trimesh.transform_points(
+        trimesh.bounds.corners(obj.target_mesh.bounds), T_world_target
+    )
+    size_px = (camera.config.width_px, camera.config.height_px)
+    (T_world_cam,) = sample_camera_poses(T_world_opening, corners_world, camera.K, size_px, 1, rng)
+    camera.T_world_cam = T_world_cam
+    return SimDevices(
+        arm=SimArm(world),
+        tactile=SimGelSight(world, SimGelSightConfig(seed=seed)),
+        camera=camera,
+        T_tcp_cam=invert(T_world_home) @ T_world_cam,  # a wrist camera seen from the home pose
+        world=world,
+    )
+
+
+def load_hand_eye(path: str | Path) -> NDArray:
+    """``T_tcp_cam`` from a JSON file ``{"T_tcp_cam": [[...4 rows...]]}`` (metres)."""
+    path = Path(path)
+    try:
+        T = np.asarray(json.loads(path.read_text())["T_tcp_cam"], dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"{path}: not a hand-eye file (JSON with a 4x4 'T_tcp_cam' in metres): {exc}"
+        ) from exc
+    R = T[:3, :3] if T.shape == (4, 4) else None
+    if R is None or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.any(T[3] != [0, 0, 0, 1]):
+        raise ValueError(f"{path}: 'T_tcp_cam' must be a 4x4 rigid transform")
+    if np.linalg.norm(T[:3, 3]) > 1.0:
+        raise ValueError(f"{path}: 'T_tcp_cam' moves over 1 m: millimetres instead of metres?")
+    return T
+
+
+def build_hardware_devices(
+    ur10_config: object,
+    gelsight_device: int | str,
+    hand_eye_path: str | Path,
+    prompt_px: tuple[float, float] | None = None,
+) -> Devices:
+    """UR10 over ur-rtde, a GelSight Mini, a RealSense; nothing connects until ``with``."""
+    from control.ur10 import UR10Arm
+    from perception.cameras import RealSenseCamera
+    from tactile.gelsight import GelSightMini, GelSightMiniConfig
+
+    return Devices(
+        arm=UR10Arm(ur10_config),  # type: ignore[arg-type]
+        tactile=GelSightMini(GelSightMiniConfig(device=gelsight_device)),
+        camera=RealSenseCamera(),
+        T_tcp_cam=load_hand_eye(hand_eye_path),
+        prompt_px=prompt_px,
+    )

@@ -1,0 +1,215 @@
+"""``estac-pipeline``: vision-initialised tactile insertion, in simulation by default.
+
+Examples::
+
+    estac-pipeline --object 00015                       # MuJoCo twin, vision start, ESC
+    estac-pipeline --object L4 --init random6dof --seed 3 --json
+    estac-pipeline --object 00340 --init perturb rz=5 --plot out/00340.png --record out/t.mcap
+    estac-pipeline --object 00015 --robot ur10 --robot-host HOST --gelsight /dev/video0 \\
+        --camera realsense --hand-eye hand_eye.json   # the real UR10, GelSight Mini, RealSense
+
+Exit status: 0 when the object went in (confirmed by ground truth in simulation), 1 when the
+trial stopped otherwise (the reason is printed), 2 for bad input or a device problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from control import ur10
+from control.insertion import IterationSample
+from models.catalogue import LOCK_IDS, PAPER_CHAMFER_MM, get_object, load_object_file
+from pipeline.cli import add_common_arguments, run_tool
+from pipeline.devices import Devices, build_hardware_devices, build_sim_devices
+from pipeline.recorded_devices import RecordedArm, RecordedCamera, RecordedTactile
+from pipeline.recording import Recorder
+from pipeline.trial import InitSpec, TrialResult, TrialSpec, run_trial
+
+log = logging.getLogger(__name__)
+
+PROGRESS_EVERY_S = 5.0  # insertion progress lines, sensor clock
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="estac-pipeline", description=__doc__.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2],
+    )
+    add_common_arguments(parser)
+    parser.add_argument("--object", default="00015", help="catalogue id (default: 00015)")
+    parser.add_argument("--object-file", type=Path, help="a user object (YAML) to insert")
+    parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--estimator", default="icp", help="pose estimator (icp, foundationpose)")
+    parser.add_argument("--controller", choices=("esc", "cma"), default="esc")
+    parser.add_argument(
+        "--chamfer-mm", type=float,
+        help=f"chamfer on the opening and the tip (default: {PAPER_CHAMFER_MM} for AutoMate, "
+        "as designed for locks; 0: as released)",
+    )
+    parser.add_argument(
+        "--init", nargs="+", default=["vision"], metavar="MODE",
+        help="vision | aligned | random6dof | perturb AXIS=VALUE... (x, y, z mm; rx, ry, rz deg)",
+    )
+    parser.add_argument("--max-time-s", type=float, default=900.0,
+                        help="insertion time budget, simulated seconds in simulation")
+    parser.add_argument("--standoff-mm", type=float, default=0.0,
+                        help="start this far out of the hole (the paper: 0)")
+    parser.add_argument("--record", type=Path, help="write every stream to this MCAP file")
+    parser.add_argument("--plot", type=Path, help="write the control-signals figure (PNG)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    hardware = parser.add_argument_group("hardware (default: the MuJoCo twin)")
+    hardware.add_argument("--robot", choices=("sim", "ur10"), default="sim")
+    ur10.add_arguments(hardware)
+    hardware.add_argument("--gelsight", help="GelSight Mini: index, /dev/videoN or by-id name")
+    hardware.add_argument("--camera", choices=("sim", "realsense"), default="sim")
+    hardware.add_argument("--hand-eye", type=Path, help="JSON with the 4x4 T_tcp_cam (metres)")
+    hardware.add_argument("--prompt", type=float, nargs=2, metavar=("U", "V"),
+                          help="pixel on the target in the camera image (hardware)")
+    return parser
+
+
+def _spec(args: argparse.Namespace) -> TrialSpec:
+    if not math.isfinite(args.standoff_mm) or args.standoff_mm < 0:
+        raise ValueError(f"--standoff-mm must be >= 0, got {args.standoff_mm}")
+    return TrialSpec(
+        seed=args.seed, init=InitSpec.parse(args.init), controller=args.controller,
+        estimator=args.estimator, max_time_s=args.max_time_s, standoff_m=args.standoff_mm * 1e-3,
+    )
+
+
+def _object(args: argparse.Namespace):
+    if args.object_file is not None:
+        return load_object_file(args.object_file)
+    chamfer_mm = args.chamfer_mm
+    if chamfer_mm is None and args.object not in LOCK_IDS:
+        chamfer_mm = PAPER_CHAMFER_MM
+    return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
+
+
+def _devices(args: argparse.Namespace, obj, spec: TrialSpec) -> Devices:
+    if args.robot == "sim":
+        if args.camera != "sim" or args.gelsight:
+            raise ValueError("--camera realsense and --gelsight need --robot ur10")
+        return build_sim_devices(obj, spec.seed)
+    if spec.init.mode != "vision":
+        raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
+    ur10_config = ur10.config_from_args(args)
+    needed = (("--gelsight", args.gelsight), ("--hand-eye", args.hand_eye))
+    missing = [flag for flag, value in needed if not value]
+    if args.camera != "realsense":
+        missing.append("--camera realsense")
+    if missing:
+        raise ValueError(f"--robot ur10 also needs {', '.join(missing)}")
+    gelsight = int(args.gelsight) if args.gelsight.isdigit() else args.gelsight
+    prompt = tuple(args.prompt) if args.prompt else None
+    return build_hardware_devices(ur10_config, gelsight, args.hand_eye, prompt)
+
+
+class ProgressPrinter:
+    """Phase changes and, while inserting, a line every ``PROGRESS_EVERY_S`` (stderr)."""
+
+    def __init__(self) -> None:
+        self._phase = ""
+        self._next_t_s = 0.0
+
+    def __call__(self, phase: str, figures: dict[str, float]) -> None:
+        if phase == "insert":
+            if phase != self._phase:
+                self._next_t_s = 0.0
+            self._phase = phase
+            if figures["t_s"] < self._next_t_s:
+                return
+            self._next_t_s = figures["t_s"] + PROGRESS_EVERY_S
+            print(f"[insert]   t={figures['t_s']:6.1f} s  depth={figures['depth_mm']:6.2f} mm  "
+                  f"strain={figures['strain_px']:5.1f} px", file=sys.stderr)
+            return
+        self._phase = phase
+        text = "  ".join(f"{k}={v:.3g}" for k, v in figures.items())
+        print(f"[{phase}] {text}".rstrip(), file=sys.stderr)
+
+
+def _metadata(args: argparse.Namespace, obj, spec: TrialSpec) -> dict[str, object]:
+    try:
+        estac_version = version("estac")
+    except PackageNotFoundError:
+        estac_version = "unknown"
+    import mujoco
+
+    return {
+        "object": obj.object_id, "geometry_source": obj.geometry_source, "seed": spec.seed,
+        "chamfer_mm": obj.chamfer_mm, "spec": {
+            "init": spec.init.mode, "init_theta": list(spec.init.theta_m_rad),
+            "controller": spec.controller, "estimator": spec.estimator,
+            "max_time_s": spec.max_time_s, "standoff_m": spec.standoff_m,
+        },
+        "argv": sys.argv[1:], "versions": {"estac": estac_version, "mujoco": mujoco.__version__},
+    }
+
+
+def _record(recorder: Recorder, clock) -> callable:
+    def on_sample(sample: IterationSample) -> None:
+        recorder.write("/insertion", clock(), {
+            "t_s": sample.t_s, "strain_px": sample.strain_px, "objective": sample.objective,
+            "theta_measured": sample.theta_measured, "theta_hat": sample.theta_hat,
+            "theta_command": sample.theta_command, "clamped": sample.clamped,
+            "insertion_error_m": sample.insertion_error_m, "highpass": sample.highpass,
+            "lowpass": sample.lowpass,
+        })
+    return on_sample
+
+
+def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> TrialResult:
+    progress = ProgressPrinter()
+    if args.record is None:
+        with devices:
+            return run_trial(devices, obj, spec, progress)
+    with Recorder(args.record, _metadata(args, obj, spec)) as recorder:
+        clock = devices.tactile.clock_s
+        devices.arm = RecordedArm(devices.arm, recorder, clock)
+        devices.tactile = RecordedTactile(devices.tactile, recorder)
+        devices.camera = RecordedCamera(devices.camera, recorder)
+        with devices:
+            result = run_trial(devices, obj, spec, progress, _record(recorder, clock))
+        recorder.write("/result", clock(), result.to_json())
+        return result
+
+
+def _body(args: argparse.Namespace) -> int:
+    spec = _spec(args)
+    obj = _object(args)
+    devices = _devices(args, obj, spec)
+    result = _run(args, devices, obj, spec)
+    if args.plot is not None and spec.controller == "esc":
+        from pipeline.plots import plot_control_signals
+
+        plot_control_signals(result.series, args.plot, f"{obj.object_id} seed {spec.seed}")
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        truth = ""
+        if result.true_depth_mm is not None:
+            truth = f", true depth {result.true_depth_mm:.2f} mm"
+        print(f"{obj.object_id} ({obj.geometry_source}): "
+              f"{'inserted' if result.success else 'NOT inserted'} ({result.stop_reason}) after "
+              f"{result.insertion_time_s:.1f} s; depth {result.final_depth_mm:.2f} mm{truth}; "
+              f"max strain {result.max_strain_px:.1f} px; wall {result.wall_time_s:.1f} s")
+    if not result.success:
+        print(f"estac-pipeline: not inserted: {result.stop_reason}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_tool("estac-pipeline", build_parser(), _body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,304 @@
+"""One insertion trial, the same code path in simulation and on the robot.
+
+Phases: **vision** (read an RGB-D frame, segment, estimate ``T_cam_target``; skipped for
+the ``aligned``/``random6dof``/``perturb`` starts, which need ground truth and so exist only
+in simulation), **start pose** (the held tip on the opening, ``perception.start_pose``),
+**approach** (guarded moves: 20 mm back along the axis, then the start), **insert** (the ESC
+or the CMA-ES baseline, ``control``), **judge** (ground truth, simulation only).
+
+Only :class:`Devices` differs between simulation and hardware (``pipeline.devices``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from control.cma_baseline import CmaConfig, run_cma_baseline
+from control.frames import TaskFrame, invert, matrix_to_ur_pose, ur_pose_to_matrix
+from control.insertion import InsertionConfig, IterationSample, run_insertion
+from control.safety import GuardedArm, SafetyEnvelope, StopReason
+from models.catalogue import InsertionObject
+from perception.metrics import pose_error
+from perception.pose import make_estimator
+from perception.segmentation import DepthSegmenter
+from perception.start_pose import start_pose
+from pipeline.devices import Devices
+
+log = logging.getLogger(__name__)
+
+INIT_MODES = ("vision", "aligned", "random6dof", "perturb")
+PERTURB_AXES = {"x": 0, "y": 1, "z": 2, "rx": 3, "ry": 4, "rz": 5}  # mm for x/y/z, deg for r*
+RANDOM_TRANSLATION_M = 0.0025  # the paper's random 6-DoF starts: lateral +-2.5 mm ...
+RANDOM_ROTATION_RAD = math.radians(10.0)  # ... and +-10 deg about each axis
+PRE_APPROACH_M = 0.02  # the approach stops this far back along the axis before the start
+APPROACH_SPEED_M_S = 0.02
+FINAL_APPROACH_SPEED_M_S = 0.005
+TILT_MARGIN_M = 0.0005  # perturbed starts: clear of the face by this much
+JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth
+
+
+class PerceptionFailed(RuntimeError):
+    """The camera stage found no usable estimate of the target."""
+
+
+@dataclass(frozen=True)
+class InitSpec:
+    """How the trial starts: ``mode`` in INIT_MODES; ``theta_m_rad`` (6,) for ``perturb``."""
+
+    mode: str = "vision"
+    theta_m_rad: tuple[float, ...] = (0.0,) * 6
+
+    def __post_init__(self) -> None:
+        if self.mode not in INIT_MODES:
+            raise ValueError(f"init mode must be one of {', '.join(INIT_MODES)}, not {self.mode!r}")
+        if len(self.theta_m_rad) != 6 or not all(math.isfinite(v) for v in self.theta_m_rad):
+            raise ValueError("init perturbation must be 6 finite numbers")
+
+    @classmethod
+    def parse(cls, words: list[str]) -> InitSpec:
+        """``["vision"]``, ``["perturb", "x=2.5", "rz=-5"]`` (mm, deg) or ``["perturb:x=2.5"]``."""
+        words = [part for word in words for part in word.replace(":", " ").split()]
+        if not words:
+            raise ValueError("--init needs a mode")
+        mode, assignments = words[0], words[1:]
+        if mode != "perturb" and assignments:
+            raise ValueError(f"--init {mode} takes no AXIS=VALUE (only perturb does)")
+        if mode == "perturb" and not assignments:
+            raise ValueError("--init perturb needs AXIS=VALUE, e.g. perturb x=2.5 or rz=-5")
+        theta = [0.0] * 6
+        for assignment in assignments:
+            match = re.fullmatch(r"(rx|ry|rz|x|y|z)=([-+]?[0-9.]+(?:e[-+]?\d+)?)", assignment)
+            if match is None:
+                axes = ", ".join(PERTURB_AXES)
+                raise ValueError(f"bad perturbation {assignment!r}: use AXIS=VALUE, AXIS in {axes}")
+            axis, value = PERTURB_AXES[match[1]], float(match[2])
+            theta[axis] = math.radians(value) if axis >= 3 else value * 1e-3
+        return cls(mode, tuple(theta))
+
+    def start_theta(self, rng: np.random.Generator) -> NDArray:
+        """The start's offset from the true opening, task frame (zeros for vision/aligned)."""
+        if self.mode == "random6dof":
+            lateral = rng.uniform(-RANDOM_TRANSLATION_M, RANDOM_TRANSLATION_M, 2)
+            angles = rng.uniform(-RANDOM_ROTATION_RAD, RANDOM_ROTATION_RAD, 3)
+            return np.array([lateral[0], 0.0, lateral[1], *angles])
+        return np.array(self.theta_m_rad, dtype=float)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What to run; the object itself is resolved by the caller (catalogue or file)."""
+
+    seed: int = 0
+    init: InitSpec = field(default_factory=InitSpec)
+    controller: str = "esc"  # "esc" or "cma"
+    estimator: str = "icp"
+    max_time_s: float = 900.0  # insertion time budget, the sensor's clock
+    standoff_m: float = 0.0  # start this far out of the hole along the axis (paper: 0)
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("esc", "cma"):
+            raise ValueError(f"controller must be 'esc' or 'cma', not {self.controller!r}")
+        if not (math.isfinite(self.max_time_s) and self.max_time_s > 0):
+            raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
+        if not (math.isfinite(self.standoff_m) and self.standoff_m >= 0):
+            raise ValueError(f"standoff_m must be >= 0, got {self.standoff_m}")
+
+
+@dataclass
+class TrialResult:
+    """The outcome; ``to_json()`` gives the keys of ``estac-pipeline --json``."""
+
+    object_id: str
+    geometry_source: str
+    stop_reason: str
+    controller_success: bool  # the controller's own test (measured TCP)
+    success: bool  # the controller's success, confirmed by ground truth where there is one
+    insertion_time_s: float  # sensor clock (simulated seconds in simulation)
+    wall_time_s: float
+    final_depth_mm: float  # past the (estimated) mouth along the axis, from the measured TCP
+    true_depth_mm: float | None  # ground truth, simulation only
+    max_strain_px: float
+    pose_error: dict[str, float] | None  # te_mm, re_deg of the vision estimate (simulation)
+    series: dict[str, NDArray] = field(default_factory=dict, repr=False)
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "object": self.object_id,
+            "success": self.success,
+            "stop_reason": self.stop_reason,
+            "controller_success": self.controller_success,
+            "insertion_time_s": self.insertion_time_s,
+            "wall_time_s": self.wall_time_s,
+            "final_depth_mm": self.final_depth_mm,
+            "true_depth_mm": self.true_depth_mm,
+            "max_strain_px": self.max_strain_px,
+            "pose_error": self.pose_error,
+            "geometry_source": self.geometry_source,
+        }
+
+
+Progress = Callable[[str, dict[str, float]], None]  # phase, figures
+
+
+def _estimate_opening(
+    devices: Devices, obj: InsertionObject, spec: TrialSpec, progress: Progress
+) -> tuple[NDArray, dict[str, float] | None]:
+    """Vision: the opening's pose in the base frame, and its error when ground truth exists."""
+    progress("vision", {})
+    frame = devices.camera.read()
+    tcp_at_capture = devices.arm.tcp_pose()
+    mask = DepthSegmenter().segment(frame, devices.operator_click(frame))
+    if not mask.any():
+        raise PerceptionFailed("perception failed: the segmenter found no target in the view")
+    estimate = make_estimator(spec.estimator).estimate(frame, mask, obj)
+    start = start_pose(estimate.T_cam_obj, obj.T_target_opening, devices.T_tcp_cam, tcp_at_capture)
+    error = None
+    truth = devices.ground_truth_T_cam_target(tcp_at_capture)
+    if truth is not None:
+        found = pose_error(estimate.T_cam_obj, truth, obj.T_target_opening, obj.symmetry)
+        error = {"te_mm": found.te_m * 1e3, "re_deg": found.re_deg}
+    progress("vision", {"score": estimate.score, "time_s": estimate.time_s, **(error or {})})
+    return start.T_base_opening, error
+
+
+@dataclass(frozen=True)
+class StartPlan:
+    task_frame: TaskFrame  # theta = 0 at the start pose, +y along the insertion
+    standoff_m: float  # how far the start tip is out of the (estimated) mouth, along the axis
+    vision_error: dict[str, float] | None  # te_mm, re_deg where ground truth exists
+
+
+def plan_start(
+    devices: Devices, obj: InsertionObject, spec: TrialSpec, rng: np.random.Generator,
+    progress: Progress,
+) -> StartPlan:
+    """Where the insertion starts: on the estimated opening (vision) or perturbed from the
+    true one (simulation), backed off along the axis by the stand-off."""
+    if spec.init.mode == "vision":
+        T_base_opening, error = _estimate_opening(devices, obj, spec, progress)
+        at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
+        theta = np.array([0.0, -spec.standoff_m, 0.0, 0.0, 0.0, 0.0])
+        frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
+        return StartPlan(frame, spec.standoff_m, error)
+    T_base_opening = devices.ground_truth_T_base_opening()
+    if T_base_opening is None:
+        raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
+    at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
+    theta = spec.init.start_theta(rng)
+    standoff_m = max(spec.standoff_m, tilt_clearance_m(obj, at_mouth, theta))
+    theta[1] -= standoff_m
+    frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
+    return StartPlan(frame, standoff_m, None)
+
+
+def tilt_clearance_m(obj: InsertionObject, at_mouth: TaskFrame, theta: NDArray) -> float:
+    """How far back a perturbed start must be so that no point of the held part starts below
+    the mouth's plane deeper than it does when aligned (plus ``TILT_MARGIN_M``).
+
+    A part turned about its tip with the tip on the mouth would otherwise start inside the
+    target's face; the paper's perturbed starts sat just in front of the opening.
+    """
+    T_tip_held = invert(obj.T_target_tip)
+    vertices = np.asarray(obj.held_mesh.vertices)
+    T_base_opening = at_mouth.T_base_task  # origin on the mouth, in the aligned task frame
+    axis_out = -T_base_opening[:3, 1]  # +z of the opening: out of the hole
+
+    def deepest_m(tcp_pose: NDArray) -> float:
+        points = trimesh.transform_points(
+            vertices, ur_pose_to_matrix(tcp_pose) @ T_tip_held
+        )
+        return float(np.max(-(points - T_base_opening[:3, 3]) @ axis_out))
+
+    extra_m = deepest_m(at_mouth.tcp_pose(theta)) - deepest_m(at_mouth.tcp_pose(np.zeros(6)))
+    return max(0.0, extra_m) + TILT_MARGIN_M
+
+
+def approach(devices: Devices, frame: TaskFrame, progress: Progress) -> None:
+    """Guarded moves to the start: first ``PRE_APPROACH_M`` back along the axis, then in."""
+    progress("approach", {})
+    guarded = GuardedArm(devices.arm, SafetyEnvelope(), frame)
+    moves = ((PRE_APPROACH_M, APPROACH_SPEED_M_S), (0.0, FINAL_APPROACH_SPEED_M_S))
+    for back_m, speed_m_s in moves:
+        verdict = guarded.approach(np.array([0.0, -back_m, 0.0, 0.0, 0.0, 0.0]), speed_m_s)
+        if not verdict.allowed:
+            assert verdict.reason is not None
+            raise RuntimeError(f"approach refused by the safety envelope: {verdict.reason.value}")
+
+
+def _insert(
+    devices: Devices, plan: StartPlan, obj: InsertionObject, spec: TrialSpec,
+    callback: Callable[[IterationSample], bool | None],
+) -> tuple[StopReason, dict[str, NDArray]]:
+    frame = plan.task_frame
+    # d of the objective: the travel from the start to full depth
+    config = InsertionConfig(obj.depth_m + plan.standoff_m, timeout_s=spec.max_time_s)
+    if spec.controller == "cma":
+        cma = run_cma_baseline(devices.arm, devices.tactile, CmaConfig(config), frame)
+        series = {"theta": cma.theta, "objective": cma.objective,
+                  "insertion_error_m": cma.insertion_error_m}
+        return cma.reason, series
+    result = run_insertion(devices.arm, devices.tactile, config, frame, callback=callback)
+    series = {name: getattr(result, name) for name in (
+        "t_s", "strain_px", "theta_measured", "insertion_error_m", "objective", "theta_hat",
+        "theta_command", "clamped", "highpass", "lowpass")}
+    return result.reason, series
+
+
+def run_trial(
+    devices: Devices,
+    obj: InsertionObject,
+    spec: TrialSpec,
+    progress: Progress | None = None,
+    on_sample: Callable[[IterationSample], None] | None = None,
+) -> TrialResult:
+    """Run one trial on ``devices`` (connected by the caller) and judge it."""
+    wall_start = time.monotonic()
+    report: Progress = progress or (lambda phase, figures: None)
+    rng = np.random.default_rng(spec.seed)
+    plan = plan_start(devices, obj, spec, rng, report)
+    approach(devices, plan.task_frame, report)
+    t_start_s = devices.tactile.clock_s()
+    state = {"max_strain_px": 0.0, "depth_mm": 0.0}
+
+    def callback(sample: IterationSample) -> None:
+        state["max_strain_px"] = max(state["max_strain_px"], sample.strain_px)
+        state["depth_mm"] = (float(sample.theta_measured[1]) - plan.standoff_m) * 1e3
+        report("insert", {"t_s": sample.t_s, "depth_mm": state["depth_mm"],
+                          "strain_px": sample.strain_px})
+        if on_sample is not None:
+            on_sample(sample)
+
+    reason, series = _insert(devices, plan, obj, spec, callback)
+    final_theta = plan.task_frame.theta(devices.arm.tcp_pose())
+    truth = devices.true_insertion_depth_m()
+    controller_success = reason.is_success
+    success = controller_success and (
+        truth is None or truth >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
+    )
+    result = TrialResult(
+        object_id=obj.object_id,
+        geometry_source=obj.geometry_source,
+        stop_reason=reason.value,
+        controller_success=controller_success,
+        success=success,
+        insertion_time_s=devices.tactile.clock_s() - t_start_s,
+        wall_time_s=time.monotonic() - wall_start,
+        final_depth_mm=(float(final_theta[1]) - plan.standoff_m) * 1e3,
+        true_depth_mm=None if truth is None else truth * 1e3,
+        max_strain_px=float(np.nanmax(series["strain_px"])) if "strain_px" in series
+        and len(series["strain_px"]) else state["max_strain_px"],
+        pose_error=plan.vision_error,
+        series=series,
+    )
+    report("done", {"success": float(success)})
+    return result
+

@@ -1,0 +1,120 @@
+"""estac-pipeline: start specs, the device factory's errors, and seeded simulated trials."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from control.frames import TaskFrame, matrix_to_ur_pose
+from pipeline.devices import load_hand_eye
+from pipeline.recording import read_recording
+from pipeline.run import main
+from pipeline.trial import TILT_MARGIN_M, InitSpec, tilt_clearance_m
+
+JSON_KEYS = {
+    "object", "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
+    "true_depth_mm", "max_strain_px", "pose_error", "geometry_source",
+}
+
+
+def test_init_spec_parses_modes_and_perturbations_in_mm_and_deg():
+    assert InitSpec.parse(["vision"]).mode == "vision"
+    spec = InitSpec.parse(["perturb", "x=2.5", "rz=-5"])
+    assert spec.mode == "perturb"
+    np.testing.assert_allclose(spec.theta_m_rad, [0.0025, 0, 0, 0, 0, math.radians(-5)])
+    assert InitSpec.parse(["perturb:ry=10"]).theta_m_rad[4] == pytest.approx(math.radians(10))
+    theta = InitSpec.parse(["random6dof"]).start_theta(np.random.default_rng(0))
+    assert theta[1] == 0.0 and np.all(np.abs(theta[[0, 2]]) <= 0.0025)
+    assert np.all(np.abs(theta[3:]) <= math.radians(10)) and np.any(theta != 0)
+
+
+@pytest.mark.parametrize(
+    ("words", "message"),
+    [
+        (["perturb"], "needs AXIS=VALUE"),
+        (["aligned", "x=1"], "takes no AXIS=VALUE"),
+        (["perturb", "q=1"], "bad perturbation"),
+        (["sideways"], "init mode must be one of"),
+    ],
+)
+def test_init_spec_errors_name_the_problem(words, message):
+    with pytest.raises(ValueError, match=message):
+        InitSpec.parse(words)
+
+
+def test_tilted_starts_clear_the_face_by_the_tilt_of_the_part():
+    from models.parametric import stand_in
+
+    obj = stand_in("00346")
+    T_base_opening = np.asarray(obj.T_target_opening, dtype=float)
+    at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
+    assert tilt_clearance_m(obj, at_mouth, np.zeros(6)) == pytest.approx(TILT_MARGIN_M)
+    radius_m = 0.5 * float(np.ptp(obj.held_mesh.vertices[:, 0]))
+    tilted = tilt_clearance_m(obj, at_mouth, np.array([0, 0, 0, math.radians(10), 0, 0]))
+    assert tilted == pytest.approx(radius_m * math.sin(math.radians(10)) + TILT_MARGIN_M, rel=0.3)
+
+
+def _one_line_error(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("estac-pipeline: error:")
+    assert needle in err
+
+
+def test_bad_input_gives_one_line_and_exit_2(capsys, tmp_path):
+    _one_line_error(capsys, ["--object", "99999"], "valid ids")
+    _one_line_error(capsys, ["--init", "perturb", "w=3"], "bad perturbation")
+    _one_line_error(capsys, ["--robot", "ur10"], "--robot-host")
+    _one_line_error(capsys, ["--robot", "ur10", "--robot-host", "127.0.0.1"], "--gelsight")
+    _one_line_error(capsys, ["--camera", "realsense"], "need --robot ur10")
+    _one_line_error(capsys, ["--standoff-mm", "-1"], "--standoff-mm")
+    _one_line_error(capsys, ["--object-file", str(tmp_path / "none.yaml")], "none.yaml")
+
+
+def test_hand_eye_file_must_be_a_rigid_transform_in_metres(tmp_path):
+    good = tmp_path / "hand_eye.json"
+    T = np.eye(4)
+    T[:3, 3] = [0.05, 0.0, 0.1]
+    good.write_text(json.dumps({"T_tcp_cam": T.tolist()}))
+    np.testing.assert_allclose(load_hand_eye(good), T)
+    T[:3, 3] = [50.0, 0.0, 100.0]
+    (tmp_path / "mm.json").write_text(json.dumps({"T_tcp_cam": T.tolist()}))
+    with pytest.raises(ValueError, match="millimetres"):
+        load_hand_eye(tmp_path / "mm.json")
+    (tmp_path / "bad.json").write_text('{"T": 1}')
+    with pytest.raises(ValueError, match="not a hand-eye file"):
+        load_hand_eye(tmp_path / "bad.json")
+
+
+def test_unreachable_robot_is_one_line_and_no_motion(capsys, tmp_path):
+    hand_eye = tmp_path / "hand_eye.json"
+    hand_eye.write_text(json.dumps({"T_tcp_cam": np.eye(4).tolist()}))
+    argv = ["--robot", "ur10", "--robot-host", "127.0.0.1", "--gelsight", "/dev/nonexistent",
+            "--camera", "realsense", "--hand-eye", str(hand_eye)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("estac-pipeline: error:")
+
+
+def test_vision_initialised_insertion_of_an_automate_part_records_everything(capsys, tmp_path):
+    """00346 (chamfered, 4.5 mm deep): camera -> ICP -> start pose -> ESC on tracked strain."""
+    record = tmp_path / "trial.mcap"
+    argv = ["--object", "00346", "--seed", "0", "--max-time-s", "120", "--json",
+            "--record", str(record), "--plot", str(tmp_path / "signals.png")]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert JSON_KEYS <= set(result)
+    assert result["success"] and result["stop_reason"] == "success"
+    assert result["true_depth_mm"] > 4.52 - 1.5  # ground truth agrees with the controller
+    assert result["pose_error"]["te_mm"] < 2.5
+    assert (tmp_path / "signals.png").stat().st_size > 10_000
+    recording = read_recording(record)
+    assert not recording.truncated and recording.metadata["object"] == "00346"
+    frames = recording.topic("/tactile/image")
+    samples = recording.topic("/insertion")
+    assert len(frames) >= len(samples) > 100
+    assert recording.images("/camera/depth_mm")[0][1].dtype == np.uint16
+    assert recording.topic("/result")[0][1]["success"] is True
