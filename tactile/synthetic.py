@@ -89,13 +89,17 @@ def spline_coefficients(texture: NDArray) -> NDArray[np.float64]:
 
 
 def warp_texture(
-    texture: NDArray, H: NDArray, *, spline: NDArray | None = None
+    texture: NDArray, H: NDArray, *, spline: NDArray | None = None, fast: bool = False
 ) -> NDArray[np.float64]:
     """The texture moved by ``H`` (template px -> frame px), float64, no sensor effects.
 
     Pixel ``q`` takes the cubic-spline value of ``texture`` at ``H^-1 q`` (float64
     coordinates, so sub-pixel motion is exact up to the spline model). ``spline``: the
     texture's :func:`spline_coefficients`, if already computed.
+
+    ``fast``: bilinear ``cv2.warpPerspective`` instead, about 20x faster but with OpenCV's
+    1/32 px coordinate quantisation: for the simulated sensor, whose strain is read in whole
+    pixels, not for ground-truth accuracy tests.
     """
     H = np.asarray(H, dtype=np.float64)
     if H.shape != (3, 3) or not np.all(np.isfinite(H)):
@@ -103,11 +107,17 @@ def warp_texture(
     texture = np.asarray(texture)
     if texture.ndim != 2:
         raise ValueError(f"texture must be a 2-D grey image, got shape {texture.shape}")
+    rows, cols = texture.shape
+    if fast:
+        warped = cv2.warpPerspective(
+            texture.astype(np.float32), H, (cols, rows),
+            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+        return warped.astype(np.float64)
     if spline is None:
         spline = spline_coefficients(texture)
     elif spline.shape != texture.shape:
         raise ValueError(f"spline must have the texture's shape {texture.shape}")
-    rows, cols = texture.shape
     x = np.arange(cols, dtype=np.float64)[None, :]
     y = np.arange(rows, dtype=np.float64)[:, None]
     G = np.linalg.inv(H)  # frame px -> template px
@@ -129,17 +139,19 @@ def render_gel_frame(
     jpeg_quality: int | None = 90,
     rng: np.random.Generator | None = None,
     spline: NDArray | None = None,
+    fast: bool = False,
 ) -> NDArray[np.uint8]:
     """The texture as the sensor sees it after the gel moved by ``H`` (template -> frame px).
 
     Pixel ``q`` of the frame shows ``gain * texture(H^-1 q) + bias`` plus Gaussian noise of
     ``noise_sigma`` grey levels, rounded to uint8 and, unless ``jpeg_quality`` is None, passed
     through a JPEG encode/decode at that quality. ``rng`` is required when there is noise.
-    ``spline``: the texture's :func:`spline_coefficients`, to skip refiltering it.
+    ``spline``: the texture's :func:`spline_coefficients`, to skip refiltering it; ``fast``:
+    see :func:`warp_texture`.
     """
     if noise_sigma > 0 and rng is None:
         raise ValueError("rng is required when noise_sigma > 0")
-    values = warp_texture(texture, H, spline=spline)
+    values = warp_texture(texture, H, spline=spline, fast=fast)
     values = gain * values + bias
     if noise_sigma > 0:
         assert rng is not None

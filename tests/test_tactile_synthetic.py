@@ -97,3 +97,18 @@ def test_sequence_ground_truth() -> None:
     np.testing.assert_array_equal(frames[5].image, again[5].image)
     with pytest.raises(ValueError, match="n_frames"):
         next(press_and_wiggle_sequence(0, seed=1))
+
+
+def test_fast_warp_moves_the_texture_where_the_tracker_finds_it() -> None:
+    """The simulated sensor's bilinear warp: interpolation blur of under a grey level, and the
+    tracker recovers the motion to a few hundredths of a pixel."""
+    from tactile.tracker import HomographyTracker, apply_homography
+
+    texture = make_gel_texture(seed=4)
+    H = np.array([[1.0, 0.002, 1.3], [-0.001, 1.0, -0.7], [0.0, 0.0, 1.0]])
+    exact, fast = warp_texture(texture, H), warp_texture(texture, H, fast=True)
+    inner = (slice(10, -10), slice(10, -10))
+    assert np.median(np.abs(exact - fast)[inner]) < 1.0
+    tracker = HomographyTracker(texture)
+    corners = tracker.update(fast.astype(np.float32))
+    np.testing.assert_allclose(corners, apply_homography(H, tracker.corners0), atol=0.05)
