@@ -120,7 +120,7 @@ class ProgressPrinter:
         self._phase = ""
         self._next_t_s = 0.0
 
-    def __call__(self, phase: str, figures: dict[str, float]) -> None:
+    def __call__(self, phase: str, figures: dict[str, object]) -> None:
         if phase == "insert":
             if phase != self._phase:
                 self._next_t_s = 0.0
@@ -132,7 +132,7 @@ class ProgressPrinter:
                   f"strain={figures['strain_px']:5.1f} px", file=sys.stderr)
             return
         self._phase = phase
-        text = "  ".join(f"{k}={v:.3g}" for k, v in figures.items())
+        text = "  ".join(f"{k}={v:.3g}" for k, v in figures.items() if isinstance(v, float))
         print(f"[{phase}] {text}".rstrip(), file=sys.stderr)
 
 
@@ -176,8 +176,16 @@ def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> Tr
         devices.arm = RecordedArm(devices.arm, recorder, clock)
         devices.tactile = RecordedTactile(devices.tactile, recorder)
         devices.camera = RecordedCamera(devices.camera, recorder)
+
+        def progress_and_events(phase: str, figures: dict[str, object]) -> None:
+            progress(phase, figures)
+            if phase != "insert":  # insertion samples have their own topic
+                recorder.write("/events", clock(), {"phase": phase, **figures})
+
         with devices:
-            result = run_trial(devices, obj, spec, progress, _record(recorder, clock))
+            result = run_trial(
+                devices, obj, spec, progress_and_events, _record(recorder, clock)
+            )
         recorder.write("/result", clock(), result.to_json())
         return result
 

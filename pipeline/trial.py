@@ -146,7 +146,7 @@ class TrialResult:
         }
 
 
-Progress = Callable[[str, dict[str, float]], None]  # phase, figures
+Progress = Callable[[str, dict[str, object]], None]  # phase, figures (numbers or arrays)
 
 
 def _estimate_opening(
@@ -156,7 +156,8 @@ def _estimate_opening(
     progress("vision", {})
     frame = devices.camera.read()
     tcp_at_capture = devices.arm.tcp_pose()
-    mask = DepthSegmenter().segment(frame, devices.operator_click(frame))
+    prompt_px = devices.operator_click(frame)
+    mask = DepthSegmenter().segment(frame, prompt_px)
     if not mask.any():
         raise PerceptionFailed("perception failed: the segmenter found no target in the view")
     estimate = make_estimator(spec.estimator).estimate(frame, mask, obj)
@@ -166,7 +167,11 @@ def _estimate_opening(
     if truth is not None:
         found = pose_error(estimate.T_cam_obj, truth, obj.T_target_opening, obj.symmetry)
         error = {"te_mm": found.te_m * 1e3, "re_deg": found.re_deg}
-    progress("vision", {"score": estimate.score, "time_s": estimate.time_s, **(error or {})})
+    progress("vision", {
+        "score": estimate.score, "time_s": estimate.time_s, **(error or {}),
+        "T_cam_target": estimate.T_cam_obj, "prompt_px": prompt_px,
+        "tcp_pose_at_capture": tcp_at_capture,
+    })
     return start.T_base_opening, error
 
 
@@ -265,6 +270,11 @@ def run_trial(
     report: Progress = progress or (lambda phase, figures: None)
     rng = np.random.default_rng(spec.seed)
     plan = plan_start(devices, obj, spec, rng, report)
+    report("start", {
+        "standoff_mm": plan.standoff_m * 1e3,
+        "T_base_task": plan.task_frame.T_base_task,
+        "T_task_tcp0": plan.task_frame.T_task_tcp0,
+    })
     approach(devices, plan.task_frame, report)
     t_start_s = devices.tactile.clock_s()
     state = {"max_strain_px": 0.0, "depth_mm": 0.0}
