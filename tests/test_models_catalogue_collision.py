@@ -1,8 +1,9 @@
 """Collision geometry: CoACD on a real AutoMate pair keeps the clearance, chamfers cut where
 intended, the decomposition cache, and the clearance check failing on a closed hole.
 
-One AutoMate decomposition (00346, about 30-75 s on 2 cores) runs in the default suite; it is
-cached in the user cache dir, so later runs take about a second.
+One AutoMate decomposition runs in the default suite: 00190, a small pair (about 20-40 s on
+2 cores); the paper's five ids (30-160 s each) are opt-in (-m slow). Decompositions are cached
+in the user cache dir, so later runs take about a second.
 """
 
 from __future__ import annotations
@@ -19,8 +20,13 @@ from models.catalogue import get_object, load_object_file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
 needs_meshes = pytest.mark.skipif(
-    not (SHARED / "00346").is_dir(), reason="AutoMate meshes not in ../shared/automate"
+    not (SHARED / "00190").is_dir(), reason="AutoMate meshes not in ../shared/automate"
 )
+RELEASED_CHAMFERED = {("00015", "held")}  # the released 00015 plug's tip is chamfered (README)
+AUTOMATE_IDS = [
+    "00190",
+    *(pytest.param(i, marks=pytest.mark.slow) for i in catalogue.PAPER_IDS),
+]
 
 
 def inside_any(pieces, points) -> np.ndarray:
@@ -29,22 +35,25 @@ def inside_any(pieces, points) -> np.ndarray:
 
 
 @needs_meshes
-def test_automate_decomposition_keeps_clearance_and_takes_the_chamfer():
-    sharp = get_object("00346", assets_dir=SHARED)
-    chamfered = get_object("00346", assets_dir=SHARED, chamfer_mm=catalogue.PAPER_CHAMFER_MM)
+@pytest.mark.parametrize("object_id", AUTOMATE_IDS)
+def test_automate_decomposition_keeps_clearance_and_takes_the_chamfer(object_id):
+    sharp = get_object(object_id, assets_dir=SHARED)
+    chamfered = get_object(object_id, assets_dir=SHARED, chamfer_mm=catalogue.PAPER_CHAMFER_MM)
     g_sharp, g_chamfered = (collision.collision_geometry(o) for o in (sharp, chamfered))
     for obj, geometry in ((sharp, g_sharp), (chamfered, g_chamfered)):
         report = collision.check_clearance(obj, geometry)
         assert report.ok, report
     target_edge, held_edge = chamfer.mesh_edges(chamfered)
-    for edge, sharp_pieces, cut_pieces in (
-        (target_edge, g_sharp.target, g_chamfered.target),
-        (held_edge, g_sharp.held, g_chamfered.held),
+    for part, edge, sharp_pieces, cut_pieces in (
+        ("target", target_edge, g_sharp.target, g_chamfered.target),
+        ("held", held_edge, g_sharp.held, g_chamfered.held),
     ):
         # material just past the edge, within the chamfer: there before, gone after
         corner, deep = _edge_points(edge, 0.25e-3), _edge_points(edge, 2.0e-3)
         before, after = inside_any(sharp_pieces, corner), inside_any(cut_pieces, corner)
-        assert before.mean() > 0.8 and after.mean() < 0.05
+        if (object_id, part) not in RELEASED_CHAMFERED:
+            assert before.mean() > 0.8
+        assert after.mean() < 0.05
         # away from the edge nothing changes
         assert (inside_any(sharp_pieces, deep) == inside_any(cut_pieces, deep)).mean() > 0.95
 
