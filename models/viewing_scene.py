@@ -14,6 +14,8 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from models.catalogue import InsertionObject
+from models.sim_camera import SimRgbdCamera
+from perception.cameras import backproject
 
 TABLE_HALF_SIZE_M = (0.5, 0.5, 0.02)
 OFFSCREEN_SIZE_PX = (1280, 960)  # framebuffer big enough for 848x480 D435 frames
@@ -74,3 +76,52 @@ def build_viewing_scene(
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     return model, data
+
+
+def look_at(eye_world: NDArray, target_world: NDArray) -> NDArray:
+    """T_world_cam (OpenCV convention) at ``eye_world`` looking at ``target_world``; image x
+    stays horizontal (perpendicular to the world z axis) unless the view is vertical."""
+    z = np.asarray(target_world, dtype=float) - np.asarray(eye_world, dtype=float)
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = eye_world
+    return T
+
+
+def visible_surface_points(
+    obj: InsertionObject,
+    elevations_deg: tuple[float, ...] = (55.0, 70.0, 85.0),
+    azimuth_step_deg: float = 30.0,
+    distance_m: float = 0.25,
+    voxel_m: float = 0.0005,
+) -> NDArray:
+    """Points (N, 3) of the target's surface that cameras around it can see, target frame.
+
+    The target stands on the table (``build_viewing_scene`` with the identity pose); ideal
+    (noise-free) depth is rendered from every elevation x azimuth around the opening, at
+    ``distance_m``, and the pixels above the table are kept, thinned to one per voxel. The
+    viewpoints are spread evenly in azimuth, so the set is fair to every rotation about the
+    vertical: what a symmetry test on it finds is the symmetry those cameras observe.
+    """
+    model, data = build_viewing_scene(obj, np.eye(4))
+    centre = np.asarray(obj.T_target_opening, dtype=float)[:3, 3]
+    clouds = []
+    with SimRgbdCamera(model, data, np.eye(4)) as camera:
+        K = camera.K
+        for elevation in np.radians(elevations_deg):
+            for azimuth in np.radians(np.arange(0.0, 360.0, azimuth_step_deg)):
+                direction = [np.cos(elevation) * np.cos(azimuth),
+                             np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
+                camera.T_world_cam = look_at(centre + distance_m * np.asarray(direction), centre)
+                _, depth_m = camera.render_ideal()
+                points_cam = backproject(depth_m, K, depth_m > 0)
+                T = camera.T_world_cam
+                points = points_cam @ T[:3, :3].T + T[:3, 3]
+                clouds.append(points[points[:, 2] > 3e-4])  # above the table top
+    points = np.vstack(clouds)
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]

@@ -66,6 +66,15 @@ class RgbdCamera(abc.ABC):
         self.disconnect()
 
 
+def backproject(depth_m: NDArray, K: NDArray, mask: NDArray) -> NDArray:
+    """Camera-frame points (N, 3) of the masked pixels with valid depth."""
+    v, u = np.nonzero(np.asarray(mask, dtype=bool) & (depth_m > 0))
+    z = depth_m[v, u].astype(float)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.column_stack([x, y, z])
+
+
 class CameraNotConnectedError(ConnectionError):
     """``read()`` before ``connect()`` (or after ``disconnect()``)."""
 

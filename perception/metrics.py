@@ -133,20 +133,22 @@ def detect_symmetry(
     T_obj_opening: NDArray,
     tolerance_m: float,
     orders: tuple[int, ...] = (8, 6, 4, 3, 2),
+    percentile: float = 99.0,
 ) -> Symmetry:
     """The rotational symmetry of a sampled surface about the opening's z axis.
 
     ``points_obj`` (N, 3) are surface samples in the object frame. A rotation by 2 pi / n is a
-    symmetry when every rotated point lies within ``tolerance_m`` (mean) of the surface;
-    continuous (order 0) when several irrational-ish angles all pass. The highest order that
-    passes wins; 1 when none does.
+    symmetry when the rotated points lie within ``tolerance_m`` of the samples for all but
+    ``100 - percentile`` % of them (a high percentile, so that small features such as a
+    keyway or a hexagonal recess break the symmetry); continuous (order 0) when several
+    irrational-ish angles all pass. The highest order that passes wins; 1 when none does.
     """
     points_open = (np.asarray(points_obj) - T_obj_opening[:3, 3]) @ T_obj_opening[:3, :3]
     tree = cKDTree(points_open)
 
     def maps_onto_itself(angle_rad: float) -> bool:
         distances, _ = tree.query(points_open @ _rot_z(angle_rad).T)
-        return float(np.mean(distances)) <= tolerance_m
+        return float(np.percentile(distances, percentile)) <= tolerance_m
 
     if all(maps_onto_itself(np.radians(a)) for a in (17.0, 33.0, 71.0, 137.0)):
         return Symmetry(0)

@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from control.frames import invert
 from models.catalogue import InsertionObject, Symmetry
-from perception.cameras import RgbdFrame
+from perception.cameras import RgbdFrame, backproject
 from perception.optional import import_optional
 
 log = logging.getLogger(__name__)
@@ -81,15 +81,6 @@ def check_inputs(frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> Non
             f"target mesh of {model.object_id} is {extent_m:.1f} m across: it looks like "
             "millimetres; meshes must be in metres (scale by 0.001)"
         )
-
-
-def backproject(depth_m: NDArray, K: NDArray, mask: NDArray) -> NDArray:
-    """Camera-frame points (N, 3) of the masked pixels with valid depth."""
-    v, u = np.nonzero(np.asarray(mask, dtype=bool) & (depth_m > 0))
-    z = depth_m[v, u].astype(float)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.column_stack([x, y, z])
 
 
 @dataclass(frozen=True)

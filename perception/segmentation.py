@@ -19,9 +19,8 @@ import open3d as o3d
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from perception.cameras import RgbdFrame
+from perception.cameras import RgbdFrame, backproject
 from perception.optional import import_optional
-from perception.pose import backproject
 
 Prompt = tuple[float, float]  # pixel (u, v): column, row
 

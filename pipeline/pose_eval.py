@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from models.catalogue import InsertionObject, Symmetry, get_object
 from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
@@ -40,7 +39,9 @@ log = logging.getLogger(__name__)
 
 BASIN_TE_M = 2.5e-3  # the ESC's basin of attraction (issue 5)
 BASIN_RE_DEG = 5.0
-SYMMETRY_TOLERANCE_FACTOR = 2.0  # x the sampling noise floor, for detect_symmetry
+# a rotation is a symmetry when 99% of the visible surface moves onto itself within 0.8 mm
+SYMMETRY_TOLERANCE_M = 8e-4
+SYMMETRY_PERCENTILE = 99.0
 
 
 @dataclass(frozen=True)
@@ -117,16 +118,20 @@ def replay_samples(folder: Path, obj: InsertionObject, count: int) -> Iterator[S
             yield Sample(frame, poses[key], _prompt(poses[key], obj, frame.K))
 
 
-def target_symmetry(obj: InsertionObject, points_obj: NDArray) -> Symmetry:
-    """The catalogue's symmetry, or the one found in the mesh when the catalogue says none.
+def target_symmetry(obj: InsertionObject) -> Symmetry:
+    """The catalogue's symmetry, or, when it says none, the one the protocol's cameras see.
 
-    "Maps onto itself" is judged against how far two samplings of the same surface are apart.
+    The test runs on the surface visible from the protocol's range of elevations, all round
+    (``models.viewing_scene.visible_surface_points``): features only seen from the side or
+    from below (such as notches at the foot of 00340's disc) cannot be told apart from above,
+    so they do not break the symmetry the evaluation grants.
     """
     if obj.symmetry.order != 1:
         return obj.symmetry
-    other = _surface_points(obj.target_mesh, len(points_obj), seed=1)
-    floor_m = float(np.mean(cKDTree(points_obj).query(other)[0]))
-    return detect_symmetry(points_obj, obj.T_target_opening, SYMMETRY_TOLERANCE_FACTOR * floor_m)
+    from models.viewing_scene import visible_surface_points
+
+    return detect_symmetry(visible_surface_points(obj), obj.T_target_opening,
+                           SYMMETRY_TOLERANCE_M, percentile=SYMMETRY_PERCENTILE)
 
 
 def _surface_points(mesh: trimesh.Trimesh, count: int, seed: int) -> NDArray:
@@ -269,7 +274,7 @@ def _body(args: argparse.Namespace) -> int:
     obj = get_object(args.object)
     estimator = make_estimator(args.estimator)
     points_obj = _surface_points(obj.target_mesh, 20000, seed=0)
-    symmetry = target_symmetry(obj, points_obj)
+    symmetry = target_symmetry(obj)
     log.info("%s: symmetry order %d (catalogue %d)", obj.object_id, symmetry.order,
              obj.symmetry.order)
     if args.replay is not None:

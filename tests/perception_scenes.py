@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from models.catalogue import InsertionObject
 from models.sim_camera import SimCameraConfig, SimRgbdCamera
 from models.viewing_scene import build_viewing_scene
-from perception.cameras import RgbdCamera, RgbdFrame
+from perception.cameras import RgbdCamera, RgbdFrame, backproject
 from perception.protocol import sample_camera_poses
 
 
@@ -41,8 +41,7 @@ class Rendered:
 def target_mask(ideal_depth_m: NDArray, K: NDArray, T_world_cam: NDArray) -> NDArray:
     """Pixels of the ideal depth image that are more than 0.5 mm above the table (z = 0)."""
     v, u = np.nonzero(ideal_depth_m > 0)
-    z = ideal_depth_m[v, u]
-    points_cam = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+    points_cam = backproject(ideal_depth_m, K, ideal_depth_m > 0)
     above = (points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3])[:, 2] > 5e-4
     mask = np.zeros(ideal_depth_m.shape, dtype=bool)
     mask[v[above], u[above]] = True

@@ -110,12 +110,14 @@ def test_detect_symmetry_of_primitives():
                                               seed=0)
     oblong, _ = trimesh.sample.sample_surface(trimesh.creation.box((0.03, 0.02, 0.01)), 8000,
                                               seed=0)
-    assert detect_symmetry(cylinder, np.eye(4), 5e-4).order == 0
-    assert detect_symmetry(square, np.eye(4), 5e-4).order == 4
-    assert detect_symmetry(oblong, np.eye(4), 5e-4).order == 2
+    assert detect_symmetry(cylinder, np.eye(4), 1.5e-3).order == 0
+    assert detect_symmetry(square, np.eye(4), 1.5e-3).order == 4
+    assert detect_symmetry(oblong, np.eye(4), 1.5e-3).order == 2
     off_axis = np.eye(4)
     off_axis[0, 3] = 0.004  # about an axis that is not the box's: no symmetry
-    assert detect_symmetry(oblong, off_axis, 5e-4).order == 1
+    assert detect_symmetry(oblong, off_axis, 1.5e-3).order == 1
+    notched = square[~((square[:, 0] > 0.006) & (np.abs(square[:, 1]) < 0.002))]  # a keyway
+    assert detect_symmetry(notched, np.eye(4), 1.5e-3).order == 1
 
 
 def test_summaries_and_bad_input():

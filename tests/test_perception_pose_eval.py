@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+import trimesh
 
-from pipeline.pose_eval import main
+from models.catalogue import InsertionObject, Symmetry
+from pipeline.pose_eval import main, target_symmetry
 
 JSON_KEYS = {"object", "samples", "estimator", "rot_err_deg", "trans_err_m", "re_deg_median",
              "te_mm_median", "within_basin", "time_s_median"}
@@ -55,3 +58,15 @@ def test_replay_of_a_missing_folder_exits_2(capsys, tmp_path):
     assert main(["--object", "00320", "--replay", str(tmp_path / "none"),
                  "--out", str(tmp_path)]) == 2
     assert "not a BOP scene" in capsys.readouterr().err
+
+
+def test_symmetry_is_the_one_the_cameras_see():
+    block = trimesh.creation.box((0.03, 0.02, 0.01))
+    block.apply_translation((0.0, 0.0, 0.005))
+    opening = np.eye(4)
+    opening[2, 3] = 0.01
+    obj = InsertionObject("block", "block", block, block, opening, 0.005, "parametric")
+    assert target_symmetry(obj).order == 2  # an oblong block maps onto itself turned 180 deg
+    declared = InsertionObject("block", "block", block, block, opening, 0.005, "parametric",
+                               symmetry=Symmetry(4))
+    assert target_symmetry(declared).order == 4  # the catalogue's word wins when it has one

@@ -23,11 +23,11 @@ import open3d as o3d
 
 from control.frames import invert
 from models.catalogue import get_object
+from perception.cameras import backproject
 from perception.metrics import pose_error
 from perception.pose import (
     IcpConfig,
     IcpPoseEstimator,
-    backproject,
     global_hypothesis,
     icp_point_to_plane,
     scene_coarse_cloud,
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> dict:
 
     estimator = IcpPoseEstimator()
     prepared = estimator.prepared(obj)
-    symmetry = target_symmetry(obj, prepared.points)
+    symmetry = target_symmetry(obj)
     segmenter = DepthSegmenter()
     ours_s, ours_te, ours_re, base_s, base_te, base_re = [], [], [], [], [], []
     for sample in samples:
