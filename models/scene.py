@@ -90,19 +90,24 @@ class GraspCompliance:
     0.1 N m/rad. Tilt compresses the gel instead (E ~ 0.3 MPa, 3 mm thick, two pads, a head
     face a little smaller than the patch): 2 E I / t ~ 0.5 N m/rad. Such a grasp lets a part
     tilt a few degrees under a rim contact, which is what wiggling exploits (and why
-    ``rotation_locked`` exists for checking the geometry alone). Armature (added inertia)
-    keeps the explicit springs stable at a 1 ms step for light parts: keep
-    stiffness * timestep^2 / armature below ~1.
+    ``rotation_locked`` exists for checking the geometry alone).
+
+    Armature (inertia added to each spring's axis) stands in for the gel's own mass and
+    keeps the explicit springs stable at a 1 ms step (stiffness * timestep^2 / inertia << 1);
+    it also sets the effective mass that MuJoCo's mass-scaled contacts see: with the bare
+    part (a few grams, less at a lever arm) wiggling contacts spiked to 0.24 mm penetration,
+    with these values they stay below ~0.05 mm. The springs then resonate at 10-70 Hz, far
+    above the 1 Hz dither, and the damping keeps them at a damping ratio of ~0.1-0.7.
     """
 
     tangential_stiffness_n_m: float = 3000.0  # slip in the pad plane (x, y)
     normal_stiffness_n_m: float = 10000.0  # pressing into the gel (z)
     tilt_stiffness_nm_rad: float = 0.5  # rotation about the in-plane axes (x, y)
     twist_stiffness_nm_rad: float = 0.1  # rotation about the pad normal (z)
-    translational_damping_n_s_m: float = 8.0
-    rotational_damping_nm_s_rad: float = 5e-4
-    translational_armature_kg: float = 0.01
-    rotational_armature_kg_m2: float = 2e-6
+    translational_damping_n_s_m: float = 15.0
+    rotational_damping_nm_s_rad: float = 2e-3
+    translational_armature_kg: float = 0.05
+    rotational_armature_kg_m2: float = 2e-5
 
     @classmethod
     def rotation_locked(cls) -> GraspCompliance:
@@ -112,8 +117,8 @@ class GraspCompliance:
         return cls(
             tilt_stiffness_nm_rad=5.0,
             twist_stiffness_nm_rad=5.0,
-            rotational_damping_nm_s_rad=5e-3,
-            rotational_armature_kg_m2=1e-5,
+            rotational_damping_nm_s_rad=1e-2,
+            rotational_armature_kg_m2=5e-5,
         )
 
     def __post_init__(self) -> None:
