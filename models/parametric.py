@@ -43,21 +43,6 @@ def box(lo: Sequence[float], hi: Sequence[float]) -> trimesh.Trimesh:
     return hull(corners.T)
 
 
-def prism(polygon_xy: ArrayLike, z0: float, z1: float) -> trimesh.Trimesh:
-    """A convex polygon (k, 2) extruded from z0 to z1."""
-    poly = np.asarray(polygon_xy, dtype=float)
-    return hull(
-        np.vstack([np.c_[poly, np.full(len(poly), z0)], np.c_[poly, np.full(len(poly), z1)]])
-    )
-
-
-def circle(radius_m: float, sides: int = SIDES, centre: Sequence[float] = (0.0, 0.0)) -> NDArray:
-    """Polygon (sides, 2) circumscribing the circle (its flats touch it)."""
-    phi = (np.arange(sides) + 0.5) * 2 * np.pi / sides
-    r = radius_m / np.cos(np.pi / sides)
-    return np.c_[np.cos(phi), np.sin(phi)] * r + np.asarray(centre)
-
-
 def inscribed_circle(radius_m: float, sides: int = SIDES) -> NDArray:
     """Polygon (sides, 2) inside the circle (its corners on it)."""
     phi = (np.arange(sides) + 0.5) * 2 * np.pi / sides
