@@ -118,3 +118,11 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
     assert len(frames) >= len(samples) > 100
     assert recording.images("/camera/depth_mm")[0][1].dtype == np.uint16
     assert recording.topic("/result")[0][1]["success"] is True
+    # the recording replays: the tracker and the estimator give what the run logged
+    from pipeline.replay import main as replay_main
+
+    assert replay_main([str(record), "--json"]) == 0
+    replay = json.loads(capsys.readouterr().out)
+    assert replay["tactile_frames"] == len(frames) and replay["strain_px_abs_diff_max"] < 0.5
+    assert replay["vision"]["te_mm_vs_logged"] < 0.5
+    assert replay["result"]["success"] is True
