@@ -6,8 +6,9 @@ construction. Round walls are polygons whose flats lie on the nominal circle (ho
 smaller than nominal, pegs never larger), so the nominal clearance is a lower bound.
 
 The stand-ins follow the bounding boxes, diameters and depths published for the five
-assemblies (``/work/shared/automate/README.md``); lobes, flats' exact size and other details
-the README does not give are simplified. They are labelled "stand-in" in name and source.
+assemblies (``shared/automate/README.md`` beside the checkout); lobes, the flats' exact size and
+other details the README does not give are simplified. They are labelled "stand-in" in name
+and source.
 """
 
 from __future__ import annotations
