@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from models.world import SimWorld
 from tactile.sensor import DeviceNotConnectedError, SensorTimeout, TactileFrame, TactileSensor
-from tactile.synthetic import GEL_SHAPE, make_gel_texture, render_gel_frame, spline_coefficients
+from tactile.synthetic import GEL_SHAPE, make_gel_texture, render_gel_frame
 
 GELSIGHT_MINI_MM_PER_PX = 0.0634  # at 320 x 240
 
@@ -100,7 +100,6 @@ class SimGelSight(TactileSensor):
         self.config = config or SimGelSightConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._texture = make_gel_texture(self.config.seed)
-        self._spline = spline_coefficients(self._texture)  # filtered once, not every frame
         self._connected = False
         self._next_capture_s = world.time_s
         self._drift_phase = self._rng.uniform(0.0, 2 * np.pi, 2)
@@ -158,5 +157,5 @@ class SimGelSight(TactileSensor):
             noise_sigma=c.noise_sigma,
             jpeg_quality=c.jpeg_quality,
             rng=self._rng,
-            spline=self._spline,
+            fast=True,  # strain is read in whole pixels: the bilinear warp is ample and 20x faster
         )
