@@ -31,7 +31,7 @@ from models.catalogue import InsertionObject
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "3"  # bump when the chamfer or repair code changes its output
+GEOMETRY_VERSION = "5"  # bump when the chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,7 @@ def collision_geometry(
 
         held = decompose(obj.held_mesh, params, cache)
         target = trim_overlaps(held, decompose(obj.target_mesh, params, cache), obj.target_mesh)
+        held = trim_overlaps(target, held, obj.held_mesh)  # a bore's hulls around a post
         if obj.chamfer_mm > 0:
             target_edge, held_edge = mesh_edges(obj)
             held = chamfer_pieces(held, held_edge, obj.chamfer_mm * 1e-3)
@@ -123,14 +124,15 @@ def trim_overlaps(
     target_mesh: trimesh.Trimesh,
     margin_m: float = 2e-5,
 ) -> list[trimesh.Trimesh]:
-    """Clip target pieces whose hulls bulge into the assembled held part.
+    """Clip ``target`` pieces (of ``target_mesh``) whose hulls bulge into the ``held`` pieces.
 
     A hull can cover a concave stretch of the real surface (a hole's wall) and so overlap the
     plug although the meshes do not. Each such piece is cut by a plane just clear of the held
     piece it overlaps: horizontal-radial (a wall) or vertical (a floor), whichever keeps the
     most of the real target surface inside the piece; a piece spanning too wide an arc for one
     plane is first split into angular sectors. A cut that would remove more than 5 % of the
-    real surface is not made (``check_clearance`` then reports the overlap).
+    real surface is not made (``check_clearance`` then reports the overlap). The roles swap
+    for a bore in the held part around a post.
     """
     from models.automate import surface_points
     from models.chamfer import sectors
@@ -168,6 +170,9 @@ def _trim(
     or ``_UNTRIMMED``."""
     from models.chamfer import clip_convex
 
+    lo, hi = piece.bounds
+    if (hi < held.lo).any() or (lo > held.hi).any():
+        return piece
     t = _Convex(piece)
     if not _overlap(t, held) > margin_m:
         return piece
