@@ -8,17 +8,14 @@ been given the tool offset.
 from __future__ import annotations
 
 import abc
-from types import TracebackType
 
 from numpy.typing import NDArray
 
+from tactile.device import Device
 
-class Arm(abc.ABC):
+
+class Arm(Device):
     """A position-servoed arm. Everything that moves it goes through ``control.safety``."""
-
-    @abc.abstractmethod
-    def connect(self) -> None:
-        """Open the connection; raise ``ConnectionError`` with one clear line when it cannot."""
 
     @abc.abstractmethod
     def tcp_pose(self) -> NDArray:
@@ -39,19 +36,3 @@ class Arm(abc.ABC):
     @abc.abstractmethod
     def disconnect(self) -> None:
         """Stop, then release the connection; safe to call twice."""
-
-    @property
-    @abc.abstractmethod
-    def is_connected(self) -> bool: ...
-
-    def __enter__(self) -> Arm:
-        self.connect()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.disconnect()

@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from types import TracebackType
 
 from numpy.typing import NDArray
+
+from tactile.device import Device, DeviceNotConnectedError
+
+__all__ = ["DeviceNotConnectedError", "SensorTimeout", "TactileFrame", "TactileSensor"]
 
 
 class SensorTimeout(TimeoutError):
     """No new frame arrived within the time asked for."""
-
-
-class DeviceNotConnectedError(ConnectionError):
-    """A device method that needs a connection was called before ``connect()``."""
 
 
 @dataclass(frozen=True)
@@ -30,12 +29,8 @@ class TactileFrame:
     image: NDArray
 
 
-class TactileSensor(abc.ABC):
+class TactileSensor(Device):
     """A tactile camera: ``connect()``, ``read()`` the newest frame, ``disconnect()``."""
-
-    @abc.abstractmethod
-    def connect(self) -> None:
-        """Open the device; raise ``ConnectionError`` with one clear line when it cannot."""
 
     @abc.abstractmethod
     def read(self, timeout_s: float = 1.0) -> TactileFrame:
@@ -48,23 +43,3 @@ class TactileSensor(abc.ABC):
     @abc.abstractmethod
     def clock_s(self) -> float:
         """Now, on the clock that stamps the frames."""
-
-    @abc.abstractmethod
-    def disconnect(self) -> None:
-        """Release the device; safe to call twice."""
-
-    @property
-    @abc.abstractmethod
-    def is_connected(self) -> bool: ...
-
-    def __enter__(self) -> TactileSensor:
-        self.connect()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.disconnect()
