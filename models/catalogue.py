@@ -160,7 +160,7 @@ class InsertionObject:
             raise ValueError(f"{self.object_id}: chamfer_mm must be >= 0, got {self.chamfer_mm}")
 
     @property
-    def T_target_tip(self) -> NDArray:  # noqa: N802 (frame name)
+    def T_target_tip(self) -> NDArray:
         """The held part's tip frame in the assembled pose: the opening moved by -depth_m on z."""
         T = np.array(self.T_target_opening, dtype=float)
         T[:3, 3] -= self.depth_m * T[:3, 2]
@@ -252,11 +252,17 @@ def get_object(
     raise UnknownObjectError(f"unknown object id {object_id!r}; valid ids: {valid}")
 
 
+MESH_FIELDS = ("plug_mesh", "socket_mesh")
+PEG_FIELDS = ("peg_diameter_mm", "hole_diameter_mm")
+
+
 def load_object_file(path: str | Path) -> InsertionObject:
-    """A user-defined object from YAML: ``plug_mesh``, ``socket_mesh`` (relative to the file;
-    metres, assembled pose, z up, plug inserted along -z), ``depth_mm``, optional
-    ``chamfer_mm`` and ``name``. Problems raise one ValueError naming them."""
-    from models import automate
+    """A user-defined object from YAML, ``depth_mm`` and either a mesh pair, ``plug_mesh`` and
+    ``socket_mesh`` (paths relative to the file; metres, assembled pose, z up, plug inserted
+    along -z), or a parametric round peg in a block, ``peg_diameter_mm`` and
+    ``hole_diameter_mm``; optional ``chamfer_mm`` and ``name``. Problems raise one ValueError
+    naming them."""
+    from models import automate, parametric
 
     path = Path(path)
     try:
@@ -265,28 +271,38 @@ def load_object_file(path: str | Path) -> InsertionObject:
         raise ValueError(f"{path}: cannot read object file: {exc}") from exc
     if not isinstance(spec, dict):
         raise ValueError(f"{path}: expected a mapping with plug_mesh, socket_mesh, depth_mm")
-    missing = [k for k in ("plug_mesh", "socket_mesh", "depth_mm") if k not in spec]
+    shape = PEG_FIELDS if any(k in spec for k in PEG_FIELDS) else MESH_FIELDS
+    missing = [k for k in (*shape, "depth_mm") if k not in spec]
     if missing:
         raise ValueError(f"{path}: missing field(s) {', '.join(missing)}")
-    unknown = set(spec) - {"plug_mesh", "socket_mesh", "depth_mm", "chamfer_mm", "name"}
+    unknown = set(spec) - {*shape, "depth_mm", "chamfer_mm", "name"}
     if unknown:
         raise ValueError(f"{path}: unknown field(s) {', '.join(sorted(unknown))}")
+    numeric = [k for k in (*shape, "depth_mm", "chamfer_mm") if k in spec and k not in MESH_FIELDS]
     try:
-        depth_mm = float(spec["depth_mm"])
-        chamfer_mm = float(spec.get("chamfer_mm", 0.0))
+        mm = {k: float(spec[k]) for k in numeric}
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: depth_mm and chamfer_mm must be numbers") from exc
-    if not depth_mm > 0 or chamfer_mm < 0:
+        raise ValueError(f"{path}: {', '.join(numeric)} must be numbers") from exc
+    if not mm["depth_mm"] > 0 or mm.get("chamfer_mm", 0.0) < 0:
         raise ValueError(f"{path}: need depth_mm > 0 and chamfer_mm >= 0")
-    held = load_mesh_m(path.parent / str(spec["plug_mesh"]), "plug_mesh")
-    target = load_mesh_m(path.parent / str(spec["socket_mesh"]), "socket_mesh")
+    name = str(spec.get("name", path.stem))
+    if shape == PEG_FIELDS:
+        return parametric.peg_in_hole(
+            object_id=path.stem,
+            name=name,
+            peg_diameter_m=mm["peg_diameter_mm"] * 1e-3,
+            hole_diameter_m=mm["hole_diameter_mm"] * 1e-3,
+            depth_m=mm["depth_mm"] * 1e-3,
+            chamfer_mm=mm.get("chamfer_mm", 0.0),
+            geometry_source=f"user:{path} (parametric)",
+        )
     return automate.object_from_meshes(
         object_id=path.stem,
-        name=str(spec.get("name", path.stem)),
-        held=held,
-        target=target,
-        depth_m=depth_mm * 1e-3,
-        chamfer_mm=chamfer_mm,
+        name=name,
+        held=load_mesh_m(path.parent / str(spec["plug_mesh"]), "plug_mesh"),
+        target=load_mesh_m(path.parent / str(spec["socket_mesh"]), "socket_mesh"),
+        depth_m=mm["depth_mm"] * 1e-3,
+        chamfer_mm=mm.get("chamfer_mm", 0.0),
         geometry_source=f"user:{path}",
         kind="user",
     )

@@ -178,6 +178,56 @@ def parametric_object(
 
 
 MM = 1e-3
+HEAD_HEIGHT_M = 15 * MM  # the flat head the pads hold
+
+
+def peg_in_hole(
+    *,
+    object_id: str,
+    name: str,
+    peg_diameter_m: float,
+    hole_diameter_m: float,
+    depth_m: float,
+    chamfer_mm: float,
+    geometry_source: str,
+) -> InsertionObject:
+    """A round peg with a flat head in a through hole of a square block ``depth_m`` tall."""
+    if not 0 < peg_diameter_m < hole_diameter_m:
+        raise ValueError(
+            f"need 0 < peg diameter < hole diameter, got {peg_diameter_m * 1e3:g} mm and "
+            f"{hole_diameter_m * 1e3:g} mm"
+        )
+    c = chamfer_mm * MM
+    if c >= 0.5 * peg_diameter_m or c >= depth_m:
+        raise ValueError(f"chamfer_mm {chamfer_mm:g} too large for the peg")
+    half_block = 0.5 * hole_diameter_m + max(5 * MM, hole_diameter_m)
+    shaft_top = depth_m + 10 * MM
+    half_head = (0.5 * peg_diameter_m, max(peg_diameter_m, 7.5 * MM))
+    held = [
+        peg(0.5 * peg_diameter_m, 0.0, shaft_top, tip_chamfer_m=c),
+        box((-half_head[0], -half_head[1], shaft_top), (*half_head, shaft_top + HEAD_HEIGHT_M)),
+    ]
+    target = bore(
+        0.5 * hole_diameter_m,
+        square_outline(half_block, half_block),
+        0.0,
+        depth_m,
+        chamfer_top_m=c,
+    )
+    return parametric_object(
+        object_id=object_id,
+        name=name,
+        held=held,
+        target=target,
+        opening_m=(0.0, 0.0, depth_m),
+        depth_m=depth_m,
+        geometry_source=geometry_source,
+        chamfer_mm=chamfer_mm,
+        symmetry=Symmetry(4),
+        kind="user",
+    )
+
+
 STAND_IN_SOURCE = f"{STAND_IN} (parametric, from the published AutoMate dimensions)"
 
 

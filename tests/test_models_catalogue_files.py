@@ -11,7 +11,7 @@ import pytest
 import trimesh
 import yaml
 
-from models import assets, catalogue
+from models import assets, catalogue, collision
 from models.catalogue import load_object_file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
@@ -164,3 +164,16 @@ def test_cli_path_and_list_label_stand_ins(tmp_path, monkeypatch, capsys):
     assert [line.split("\t")[0] for line in lines] == catalogue.list_objects()
     for line in lines[:5]:
         assert "stand-in" in line
+
+
+def test_parametric_peg_in_hole_from_file(tmp_path):
+    spec = {"peg_diameter_mm": 8.0, "hole_diameter_mm": 8.6, "depth_mm": 15, "chamfer_mm": 0.5}
+    obj = load_object_file(write_spec(tmp_path, spec))
+    assert obj.kind == "user" and obj.depth_m == pytest.approx(0.015) and obj.held_pieces
+    report = collision.check_clearance(obj, collision.collision_geometry(obj))
+    assert report.ok, report
+    assert obj.grasp is not None and obj.grasp.grip_width_m == pytest.approx(0.008)
+    with pytest.raises(ValueError, match="peg diameter < hole diameter"):
+        load_object_file(write_spec(tmp_path, spec | {"hole_diameter_mm": 7.9}))
+    with pytest.raises(ValueError, match=r"missing field.*hole_diameter_mm"):
+        load_object_file(write_spec(tmp_path, {"peg_diameter_mm": 8.0, "depth_mm": 15}))
