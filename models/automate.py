@@ -8,11 +8,15 @@ The meshes give no opening frame, depth or grasp, so they are measured from the 
 - mouth: the highest target surface within the held part's footprint (plus 1 mm) of the
   axis: the socket's face around the hole, or the top of the post for an inverse assembly.
 For the paper's five ids this gives depths 1.2-1.9 mm below AutoMate's disassembly distances,
-which are measured to where the plug is clear with a margin.
+which are measured to where the plug is clear with a margin. Where the two disagree by more
+than ``DEPTH_DISAGREEMENT_M`` (11 of the 100 released ids: parts whose first contact is not
+near the axis), the published distance less ``DISASSEMBLY_MARGIN_M`` is used. Released meshes
+that are not closed (15 of 100) are accepted with a warning; user meshes must be closed.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -33,15 +37,22 @@ from models.catalogue import (
 
 log = logging.getLogger(__name__)
 
+DISASSEMBLY_FILE = "disassembly_dist.json"
+# AutoMate's disassembly distance runs past the point where the plug is free: 1.2-1.9 mm
+# beyond the measured depth for the paper's five ids.
+DISASSEMBLY_MARGIN_M = 1.5e-3
+DEPTH_DISAGREEMENT_M = 2e-3  # beyond this the published distance wins (11 of ~100 ids)
 SAMPLES = 40_000  # surface samples per part for the measurements
 INTERFACE_M = 1.2e-3  # held surface this close to the target counts as a fitting wall
 FOOTPRINT_MARGIN_M = 1e-3
 
 
 def load_assembly(root: Path, object_id: str, *, chamfer_mm: float = 0.0) -> InsertionObject:
+    """AutoMate assembly ``object_id`` from ``root``; the measured depth is checked against
+    AutoMate's disassembly distance (``disassembly_dist.json``) when present."""
     folder = Path(root) / object_id
-    held = load_mesh_m(folder / AUTOMATE_PLUG, "AutoMate plug")
-    target = load_mesh_m(folder / AUTOMATE_SOCKET, "AutoMate socket")
+    held = load_mesh_m(folder / AUTOMATE_PLUG, "AutoMate plug", require_closed=False)
+    target = load_mesh_m(folder / AUTOMATE_SOCKET, "AutoMate socket", require_closed=False)
     return object_from_meshes(
         object_id=object_id,
         name=f"AutoMate {object_id}",
@@ -50,7 +61,17 @@ def load_assembly(root: Path, object_id: str, *, chamfer_mm: float = 0.0) -> Ins
         chamfer_mm=chamfer_mm,
         geometry_source=f"automate:{folder}",
         kind="automate",
+        published_depth_m=published_depth_m(Path(root), object_id),
     )
+
+
+def published_depth_m(root: Path, object_id: str) -> float | None:
+    """AutoMate's disassembly distance less ``DISASSEMBLY_MARGIN_M``, or None if unknown."""
+    try:
+        table = json.loads((root / DISASSEMBLY_FILE).read_text())
+        return float(table[f"asset_{object_id}"]) - DISASSEMBLY_MARGIN_M
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def object_from_meshes(
@@ -63,10 +84,13 @@ def object_from_meshes(
     kind: str,
     chamfer_mm: float = 0.0,
     depth_m: float | None = None,
+    published_depth_m: float | None = None,
 ) -> InsertionObject:
     """Measure axis, mouth, depth and grasp of an assembled mesh pair (module docstring).
 
     ``depth_m`` given (a user file): the mouth is put that far above the tip instead.
+    ``published_depth_m``: replaces a measured depth that disagrees with it by more than
+    ``DEPTH_DISAGREEMENT_M``.
     """
     held_pts = surface_points(held)
     target_pts = surface_points(target)
@@ -74,6 +98,16 @@ def object_from_meshes(
     tip_z = float(held.bounds[0, 2])
     if depth_m is None:
         depth_m = mouth_z(held_pts, target_pts, axis_xy) - tip_z
+        if published_depth_m is not None and abs(depth_m - published_depth_m) > (
+            DEPTH_DISAGREEMENT_M
+        ):
+            log.warning(
+                "%s: measured depth %.1f mm, published %.1f mm (less its margin): using that",
+                object_id,
+                depth_m * 1e3,
+                published_depth_m * 1e3,
+            )
+            depth_m = published_depth_m
         if depth_m <= 0:
             raise ValueError(f"{object_id}: no target material above the held part's tip")
     inverse = material_fraction(held, axis_xy, tip_z, tip_z + depth_m) < 0.5

@@ -311,8 +311,12 @@ def load_object_file(path: str | Path) -> InsertionObject:
 MAX_EXTENT_M = 1.0  # a part larger than this is taken to be in millimetres
 
 
-def load_mesh_m(path: Path, what: str) -> trimesh.Trimesh:
-    """A closed triangle mesh in metres, or a ValueError that names the problem."""
+def load_mesh_m(path: Path, what: str, *, require_closed: bool = True) -> trimesh.Trimesh:
+    """A closed triangle mesh in metres, or a ValueError that names the problem.
+
+    ``require_closed`` False (released data sets): an open mesh is only logged; the convex
+    decomposition still works, the measured axis and depth may be less reliable.
+    """
     try:
         mesh = trimesh.load(path, force="mesh", process=True)
     except Exception as exc:  # trimesh raises many types for unreadable files
@@ -320,7 +324,9 @@ def load_mesh_m(path: Path, what: str) -> trimesh.Trimesh:
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"{what} {path}: no triangles in the file")
     if not mesh.is_watertight:
-        raise ValueError(f"{what} {path}: mesh is not watertight (closed), cannot collide it")
+        if require_closed:
+            raise ValueError(f"{what} {path}: mesh is not watertight (closed), cannot collide it")
+        log.warning("%s %s: mesh is not watertight (closed)", what, path)
     if float(np.max(mesh.extents)) > MAX_EXTENT_M:
         raise ValueError(
             f"{what} {path}: extent {np.max(mesh.extents):.1f} > {MAX_EXTENT_M} m, "
