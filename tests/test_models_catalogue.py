@@ -210,3 +210,19 @@ def test_chamfer_is_built_into_stand_in_edges(no_meshes):
     assert inside(sharp, "target", deep_wall) and inside(chamfered, "target", deep_wall)
     assert inside(sharp, "held", tip_corner) and not inside(chamfered, "held", tip_corner)
     assert inside(chamfered, "held", tip_core)
+
+
+@needs_meshes
+def test_released_open_mesh_loads_with_a_warning(caplog):
+    obj = get_object("00074", assets_dir=SHARED)  # its plug is not closed as released
+    assert obj.depth_m > 0 and "not watertight" in caplog.text
+
+
+@needs_meshes
+@pytest.mark.slow
+def test_every_automate_id_loads_with_a_plausible_depth():
+    published = json.loads((SHARED / "disassembly_dist.json").read_text())
+    for object_id in list_objects(SHARED)[:-4]:
+        obj = get_object(object_id, assets_dir=SHARED)
+        assert obj.grasp is not None
+        assert abs(obj.depth_m - published[f"asset_{object_id}"]) < 4e-3, object_id
