@@ -122,10 +122,10 @@ def fetch(
 
 
 def write_manifest(source_dir: Path, upstream: dict, path: Path = MANIFEST_PATH) -> int:
-    """(Re)build the manifest from a verified copy of the meshes; returns the file count."""
+    """(Re)build the manifest (the NNNNN/*.obj meshes) from a verified copy; returns the count."""
     files = {
         p.relative_to(source_dir).as_posix(): sha256_file(p)
-        for p in sorted(source_dir.glob("[0-9]*/*"))
+        for p in sorted(source_dir.glob("[0-9]*/*.obj"))
         if p.is_file()
     }
     if not files:
