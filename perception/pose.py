@@ -100,6 +100,9 @@ class IcpConfig:
     inlier_tolerance_m: float = 0.0015  # agreement between posed mesh and depth, for score
     max_scene_points: int = 4000  # fine-stage cap (random subset, seeded)
     retry_below_score: float = 0.7  # search a denser grid when the best score is lower
+    alternative_roll_step_deg: float = 15.0  # turns about the opening axis tried at the end
+    alternative_tolerance_m: float = 0.00075  # depth agreement that judges those turns
+    alternatives_refined: int = 2  # how many better-looking turns get a final ICP
     # the camera is placed to see the opening: drop hypotheses with the hole facing away
     opening_faces_camera: bool = True
     seed: int = 0
@@ -389,10 +392,58 @@ def register_depth(
         if score_retry > score:
             T_obj_cam, score = T_retry, score_retry
     scene_fine = _subset(scene.voxel_down_sample(config.fine_voxel_m), config.max_scene_points, rng)
-    result = icp_point_to_plane(scene_fine, model.fine, T_obj_cam, config.inlier_tolerance_m, 30)
-    score = _score(result.transformation, result.fitness, model.points, model.normals,
-                   depth_m, K, config)
-    return invert(np.asarray(result.transformation)), float(score)
+    best_T, best_score = np.eye(4), -1.0
+    for T_start in [T_obj_cam, *roll_alternatives(T_obj_cam, model, depth_m, K, config)]:
+        for distance_m in (config.coarse_voxel_m, config.inlier_tolerance_m):
+            result = icp_point_to_plane(scene_fine, model.fine, T_start, distance_m, 30)
+            T_start = result.transformation
+        score = _score(result.transformation, result.fitness, model.points, model.normals,
+                       depth_m, K, config)
+        if score > best_score:
+            best_T, best_score = np.asarray(result.transformation), score
+    return invert(best_T), float(best_score)
+
+
+def roll_alternatives(
+    T_obj_cam: NDArray, model: ModelCloud, depth_m: NDArray, K: NDArray, config: IcpConfig
+) -> list[NDArray]:
+    """The pose turned about the opening's axis where the depth image agrees better (T_obj_cam).
+
+    Near-symmetric parts (a lock with an off-centre keyway, a gear with a hexagonal recess)
+    pull ICP into the wrong one of several look-alike rolls; small features decide, so turned
+    poses are compared at ``alternative_tolerance_m`` on the full model and the best few that
+    beat the current one are refined. Turns are about the opening axis and about the parallel
+    axis through the centre of its bounding box (an outline symmetric about its own centre, the
+    opening off it). The whole circle is searched even for an n-fold part: a declared symmetry
+    may ignore a small feature the depth image still shows, and equivalent turns only tie.
+    A continuous symmetry has nothing to search.
+    """
+    if model.symmetry.order == 0:
+        return []
+    T_cam_opening = invert(T_obj_cam) @ model.T_obj_opening
+    T_opening_obj = invert(model.T_obj_opening)
+    points_opening = model.points @ T_opening_obj[:3, :3].T + T_opening_obj[:3, 3]
+    centre = 0.5 * (points_opening.min(axis=0) + points_opening.max(axis=0))  # of the outline
+    pivots = [np.zeros(3), np.array([centre[0], centre[1], 0.0])]
+
+    def agreement(T_cam_opening_turned: NDArray) -> float:
+        return visible_agreement(T_cam_opening_turned @ T_opening_obj, model.points,
+                                 model.normals, depth_m, K, config.alternative_tolerance_m)
+
+    current = agreement(T_cam_opening)
+    better = []
+    for pivot in pivots[: 2 if np.linalg.norm(pivots[1]) > 1e-3 else 1]:
+        for angle_deg in np.arange(config.alternative_roll_step_deg, 360.0 - 1e-6,
+                                   config.alternative_roll_step_deg):
+            turn = np.eye(4)  # rotation about z through the pivot, in the opening frame
+            turn[:3, :3] = Rotation.from_euler("z", angle_deg, degrees=True).as_matrix()
+            turn[:3, 3] = pivot - turn[:3, :3] @ pivot
+            turned = T_cam_opening @ turn
+            candidate = agreement(turned)
+            if candidate > current:
+                better.append((candidate, invert(turned @ T_opening_obj)))
+    better.sort(key=lambda item: -item[0])
+    return [T for _, T in better[: config.alternatives_refined]]
 
 
 class IcpPoseEstimator(PoseEstimator):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import logging
 import sys
@@ -39,8 +40,8 @@ log = logging.getLogger(__name__)
 
 BASIN_TE_M = 2.5e-3  # the ESC's basin of attraction (issue 5)
 BASIN_RE_DEG = 5.0
-# a rotation is a symmetry when 99% of the visible surface moves onto itself within 0.8 mm
-SYMMETRY_TOLERANCE_M = 8e-4
+# a rotation is a symmetry when 99% of the visible surface moves onto itself within 0.5 mm
+SYMMETRY_TOLERANCE_M = 5e-4
 SYMMETRY_PERCENTILE = 99.0
 
 
@@ -275,6 +276,7 @@ def _body(args: argparse.Namespace) -> int:
     estimator = make_estimator(args.estimator)
     points_obj = _surface_points(obj.target_mesh, 20000, seed=0)
     symmetry = target_symmetry(obj)
+    obj = dataclasses.replace(obj, symmetry=symmetry)  # the estimator's hypotheses use it too
     log.info("%s: symmetry order %d (catalogue %d)", obj.object_id, symmetry.order,
              obj.symmetry.order)
     if args.replay is not None:
