@@ -7,9 +7,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+import trimesh
 from perception_scenes import render_protocol_samples
+from scipy.spatial.transform import Rotation
 
-from models.catalogue import Symmetry, get_object
+from models.catalogue import InsertionObject, Symmetry, get_object
 from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
 from perception.metrics import pose_error
 from perception.optional import MissingDependencyError
@@ -19,6 +21,7 @@ from perception.pose import (
     make_estimator,
     orientation_hypotheses,
     prepare_model,
+    roll_alternatives,
 )
 from perception.segmentation import DepthSegmenter
 
@@ -109,3 +112,27 @@ def test_icp_config_validation_names_the_field():
         IcpConfig(roll_step_deg=0.0)
     with pytest.raises(ValueError, match="fine_voxel_m"):
         IcpConfig(fine_voxel_m=0.01)
+
+
+def test_a_small_feature_decides_between_look_alike_rolls():
+    """A square block with a small corner post: ICP alone cannot tell its four rolls apart
+    from the outline, the fine depth agreement of ``roll_alternatives`` can."""
+    block = trimesh.creation.box((0.03, 0.03, 0.01))
+    block.apply_translation((0.0, 0.0, 0.005))
+    post = trimesh.creation.box((0.004, 0.004, 0.004))
+    post.apply_translation((0.011, 0.011, 0.012))
+    mesh = trimesh.util.concatenate([block, post])
+    opening = np.eye(4)
+    opening[2, 3] = 0.01
+    obj = InsertionObject("post", "post", mesh, mesh, opening, 0.005, "parametric")
+    (sample,) = render_protocol_samples(obj, count=1, seed=2)
+    estimator = IcpPoseEstimator()
+    model = estimator.prepared(obj)
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    T_cam_wrong = sample.T_cam_target @ opening @ turn @ np.linalg.inv(opening)
+    alternatives = roll_alternatives(np.linalg.inv(T_cam_wrong), model, sample.frame.depth_m,
+                                     sample.frame.K, estimator.config)
+    assert alternatives
+    best = pose_error(np.linalg.inv(alternatives[0]), sample.T_cam_target, opening, Symmetry(1))
+    assert best.re_deg < 1.0 and best.te_m < 1e-4
