@@ -1,10 +1,10 @@
 """Camera stage speed: a simulated D435 frame (target <= 50 ms at 848x480 RGB-D) and one ICP
 pose estimate (target <= 0.5 s on one core: run with ``OMP_NUM_THREADS=1``).
 
-Baselines in the same run: the bare ``mujoco.Renderer`` producing the same RGB and depth
-images (no camera placement, no noise), and the textbook Open3D pipeline (FPFH + RANSAC, then
-one point-to-plane ICP) on the same frames and masks; both estimators' median errors are
-reported so the speed is compared at the accuracy it buys.
+Baselines in the same run: rendering the same RGB and depth images without the noise model
+(``SimRgbdCamera.render_ideal``, the floor the frame time cannot go below), and the textbook
+Open3D pipeline (FPFH + RANSAC, then one point-to-plane ICP) on the same frames and masks;
+both estimators' median errors are reported, so speed is compared at the accuracy it buys.
 
 Example::
 
@@ -17,7 +17,6 @@ import argparse
 import os
 import time
 
-import mujoco
 import numpy as np
 import open3d as o3d
 
@@ -70,25 +69,16 @@ def run(args: argparse.Namespace) -> dict:
     obj = get_object(args.object)
     samples = list(sim_samples(obj, args.samples, seed=0))
 
-    # frame time: SimRgbdCamera.read() against the bare renderer of the same images
+    # frame time: SimRgbdCamera.read() against rendering the same two images without noise
     from models.sim_camera import SimRgbdCamera
     from models.viewing_scene import build_viewing_scene
 
     model, data = build_viewing_scene(obj, np.eye(4))
     camera = SimRgbdCamera(model, data, np.linalg.inv(samples[0].T_cam_target))
-    with camera, mujoco.Renderer(model, 480, 848) as renderer:
-        camera.read()
+    with camera:
+        camera.read()  # the first frame pays for the GL context
         frame_ms = _median_ms(camera.read, args.frames)
-
-        def bare() -> None:
-            renderer.update_scene(data)
-            renderer.disable_depth_rendering()
-            renderer.render()
-            renderer.enable_depth_rendering()
-            renderer.render()
-
-        bare()
-        bare_ms = _median_ms(bare, args.frames)
+        render_ms = _median_ms(camera.render_ideal, args.frames)
 
     estimator = IcpPoseEstimator()
     prepared = estimator.prepared(obj)
@@ -113,7 +103,7 @@ def run(args: argparse.Namespace) -> dict:
         "object": obj.object_id,
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
         "sim_frame_ms": frame_ms,
-        "baseline_bare_render_ms": bare_ms,
+        "baseline_render_only_ms": render_ms,
         "sim_frame_target_ms": TARGET_FRAME_MS,
         "icp_estimate_s_median": float(np.median(ours_s)),
         "icp_te_mm_median": float(np.median(ours_te)),
