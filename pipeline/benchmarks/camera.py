@@ -84,10 +84,13 @@ def run(args: argparse.Namespace) -> dict:
     prepared = estimator.prepared(obj)
     symmetry = target_symmetry(obj)
     segmenter = DepthSegmenter()
-    ours_s, ours_te, ours_re, base_s, base_te, base_re = [], [], [], [], [], []
+    ours_s, ours_cpu_s, ours_te, ours_re = [], [], [], []
+    base_s, base_te, base_re = [], [], []
     for sample in samples:
         mask = segmenter.segment(sample.frame, sample.prompt)
+        cpu_start_s = time.process_time()
         estimate = estimator.estimate(sample.frame, mask, obj)
+        ours_cpu_s.append(time.process_time() - cpu_start_s)
         error = pose_error(estimate.T_cam_obj, sample.T_cam_target, obj.T_target_opening,
                            symmetry)
         ours_s.append(estimate.time_s)
@@ -106,6 +109,8 @@ def run(args: argparse.Namespace) -> dict:
         "baseline_render_only_ms": render_ms,
         "sim_frame_target_ms": TARGET_FRAME_MS,
         "icp_estimate_s_median": float(np.median(ours_s)),
+        # CPU time: what one core spends, without the wait for a busy machine's cores
+        "icp_estimate_cpu_s_median": float(np.median(ours_cpu_s)),
         "icp_te_mm_median": float(np.median(ours_te)),
         "icp_re_deg_median": float(np.median(ours_re)),
         "baseline_textbook_s_median": float(np.median(base_s)),
