@@ -1,0 +1,480 @@
+"""``estac-experiment NAME``: the paper's experiments in the MuJoCo twin, beside its numbers.
+
+Examples::
+
+    estac-experiment smoke                                # 2 short trials, a minute
+    estac-experiment vision --objects 00346 L4 --trials 2 --json
+    estac-experiment one-axis --workers 2 --out experiments/one-axis
+    estac-experiment cma --ray auto                       # the same trials on a Ray cluster
+
+Every trial is seeded from (preset, object, start, trial index), so a rerun repeats it. Each
+finished trial is appended to ``<out>/trials.csv`` at once; a rerun skips the trials already
+there (key: preset, object, chamfer, start, trial index, controller), so an interrupted run
+continues where it stopped. Then ``tables.md`` (the paper's layout, our numbers beside the
+paper's), ``success_vs_perturbation.png`` and ``insertion_times.png`` are written from every
+trial of the request found in the CSV.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import importlib.util
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from models.catalogue import (
+    LOCK_IDS,
+    PAPER_CHAMFER_MM,
+    PAPER_IDS,
+    automate_ids_present,
+    find_assets_dir,
+    list_objects,
+)
+from pipeline import paper_results
+from pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_TIME_S = 900.0  # as estac-pipeline; the paper states no limit
+LOCK_CHAMFER_MM = 0.3  # models.locks.DEFAULT_CHAMFER_MM: the locks as designed (checked in tests)
+THREAD_ENV = {
+    "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1",
+}
+CSV_NAME = "trials.csv"
+KEY_COLUMNS = ("preset", "object", "chamfer_mm", "init", "trial", "controller")
+START_COLUMNS = ("start_x_mm", "start_y_mm", "start_z_mm",
+                 "start_rx_deg", "start_ry_deg", "start_rz_deg")
+RESULT_COLUMNS = (
+    "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
+    "true_depth_mm", "max_strain_px", "te_mm", "re_deg", "geometry_source",
+)
+COLUMNS = (*KEY_COLUMNS, "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS)
+
+
+def _perturbations(axes: Sequence[str], values: Sequence[float]) -> tuple[str, ...]:
+    return tuple(f"perturb {axis}={value:g}" for axis in axes for value in values)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One of the paper's protocols: which objects, starts, trials and controller."""
+
+    name: str
+    summary: str
+    objects: tuple[str, ...] | None  # None: every AutoMate id present
+    inits: tuple[str, ...]  # InitSpec words, one string each ("vision", "perturb x=2.5")
+    trials: int
+    controller: str = "esc"
+    max_time_s: float = DEFAULT_MAX_TIME_S
+    lock_inits: tuple[str, ...] | None = None  # the locks start this way instead
+    chamfered_and_not: bool = False  # AutoMate ids also run as released (Ours-NC)
+
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (
+    Preset("one-axis", "per lock, one axis perturbed: x, z +-1.9/2.5 mm; rx, ry, rz +-5/10 deg",
+           LOCK_IDS, _perturbations(("x", "z"), paper_results.TRANSLATIONS_MM)
+           + _perturbations(("rx", "ry", "rz"), paper_results.ROTATIONS_DEG),
+           paper_results.ONE_AXIS_TRIALS_PER_CELL),
+    Preset("random-6dof", "per lock, random starts: uniform +-2.5 mm lateral, +-10 deg",
+           LOCK_IDS, ("random6dof",), paper_results.RANDOM_TRIALS_PER_LOCK),
+    Preset("vision", "vision-initialised, locks and the paper's assemblies (chamfered and not)",
+           LOCK_IDS + PAPER_IDS, ("vision",), paper_results.VISION_TRIALS_PER_OBJECT,
+           chamfered_and_not=True),
+    Preset("cma", "the CMA-ES baseline, per lock: rx, rz +-2/5 deg",
+           LOCK_IDS, _perturbations(("rx", "rz"), paper_results.CMA_ROTATIONS_DEG),
+           paper_results.ONE_AXIS_TRIALS_PER_CELL, controller="cma"),
+    Preset("automate-100", "vision-initialised, every AutoMate assembly present, chamfered",
+           None, ("vision",), 1),
+    Preset("smoke", "CI: 00346 vision-initialised and L4 aligned, 35 s each",
+           ("00346", "L4"), ("vision",), 1, max_time_s=35.0, lock_inits=("aligned",)),
+)}
+
+
+def derive_seed(preset: str, object_id: str, init: str, trial: int) -> int:
+    """A stable 31-bit seed: the same (preset, object, start, trial) always gets the same one.
+
+    The chamfer and the controller are left out on purpose, so chamfered and not chamfered
+    (or ESC and CMA-ES) trials of one index start from the same scene and the same pose.
+    """
+    text = f"{preset}|{object_id}|{init}|{trial}".encode()
+    return int.from_bytes(hashlib.sha256(text).digest()[:4], "big") >> 1
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One trial to run; picklable, so it travels to worker processes."""
+
+    preset: str
+    object_id: str
+    chamfer_mm: float
+    init: str
+    trial: int
+    controller: str
+    max_time_s: float
+    assets_dir: str | None = None
+
+    @property
+    def seed(self) -> int:
+        return derive_seed(self.preset, self.object_id, self.init, self.trial)
+
+    @property
+    def key(self) -> tuple[str, ...]:
+        return trial_key({"preset": self.preset, "object": self.object_id,
+                          "chamfer_mm": self.chamfer_mm, "init": self.init,
+                          "trial": self.trial, "controller": self.controller})
+
+
+def trial_key(row: dict[str, object]) -> tuple[str, ...]:
+    """The resume key of a CSV row (or of a job's fields), numbers normalised."""
+    return (str(row["preset"]), str(row["object"]), f"{float(row['chamfer_mm']):.3f}",
+            str(row["init"]), str(int(row["trial"])), str(row["controller"]))
+
+
+def build_jobs(
+    preset: Preset,
+    objects: Sequence[str],
+    trials: int,
+    controller: str,
+    max_time_s: float,
+    assets_dir: str | None = None,
+) -> list[TrialJob]:
+    """Every trial of the request, in a stable order."""
+    jobs = []
+    for object_id in objects:
+        is_lock = object_id in LOCK_IDS
+        chamfers = (LOCK_CHAMFER_MM,) if is_lock else (PAPER_CHAMFER_MM,)
+        if preset.chamfered_and_not and not is_lock:
+            chamfers = (PAPER_CHAMFER_MM, 0.0)
+        inits = preset.lock_inits if is_lock and preset.lock_inits else preset.inits
+        jobs += [
+            TrialJob(preset.name, object_id, chamfer_mm, init, trial, controller, max_time_s,
+                     assets_dir)
+            for chamfer_mm in chamfers for init in inits for trial in range(trials)
+        ]
+    return jobs
+
+
+def start_theta(job: TrialJob) -> np.ndarray:
+    """The start's offset from the true opening (task frame, m and rad), drawn from the seed
+    for random starts; the trial then runs from exactly this offset."""
+    from pipeline.trial import InitSpec
+
+    return InitSpec.parse(job.init.split()).start_theta(np.random.default_rng(job.seed))
+
+
+def _format(value: object) -> object:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        return f"{value:.4f}"
+    return value
+
+
+def run_job(job: TrialJob) -> dict[str, object]:
+    """Run one simulated trial and return its CSV row. A trial that raises a user-level
+    error (perception failed, approach refused, ...) is a failed trial, not a failed run."""
+    from models.catalogue import get_object
+    from pipeline.devices import build_sim_devices
+    from pipeline.trial import InitSpec, TrialSpec, run_trial
+
+    theta = start_theta(job)
+    row: dict[str, object] = {
+        "preset": job.preset, "object": job.object_id, "chamfer_mm": f"{job.chamfer_mm:.3f}",
+        "init": job.init, "trial": job.trial, "controller": job.controller, "seed": job.seed,
+        "max_time_s": f"{job.max_time_s:g}",
+        **dict(zip(START_COLUMNS, [*(theta[:3] * 1e3), *np.degrees(theta[3:])], strict=True)),
+    }
+    wall_start = time.monotonic()
+    try:
+        obj = get_object(job.object_id, assets_dir=job.assets_dir, chamfer_mm=job.chamfer_mm)
+        init = InitSpec.parse(job.init.split())
+        if init.mode == "random6dof":
+            init = InitSpec("perturb", tuple(float(v) for v in theta))
+        spec = TrialSpec(seed=job.seed, init=init, controller=job.controller,
+                         max_time_s=job.max_time_s)
+        with build_sim_devices(obj, job.seed) as devices:
+            result = run_trial(devices, obj, spec).to_json()
+    except USER_ERRORS as exc:
+        log.warning("%s %s trial %d: %s", job.object_id, job.init, job.trial, exc)
+        result = {"success": False, "stop_reason": f"error: {type(exc).__name__}: {exc}",
+                  "wall_time_s": time.monotonic() - wall_start}
+    error = result.get("pose_error") or {}
+    row.update({name: result.get(name) for name in RESULT_COLUMNS})
+    row.update({"te_mm": error.get("te_mm"), "re_deg": error.get("re_deg")})
+    return {name: _format(row.get(name)) for name in COLUMNS}
+
+
+def _init_worker() -> None:
+    """Each worker: headless rendering and one thread (the pool owns the cores)."""
+    os.environ.update(THREAD_ENV)
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+@contextmanager
+def _thread_env() -> Iterator[None]:
+    """Spawned workers inherit the environment at start, before numpy loads its BLAS."""
+    saved = {name: os.environ.get(name) for name in THREAD_ENV}
+    os.environ.update(THREAD_ENV)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _local_results(jobs: list[TrialJob], workers: int) -> Iterator[dict[str, object]]:
+    if workers <= 1 or len(jobs) <= 1:  # in this process: no start-up cost
+        _init_worker()
+        yield from map(run_job, jobs)
+        return
+    import multiprocessing
+
+    with _thread_env(), multiprocessing.get_context("spawn").Pool(
+        min(workers, len(jobs)), initializer=_init_worker
+    ) as pool:
+        yield from pool.imap_unordered(run_job, jobs)
+
+
+def _ray_results(jobs: list[TrialJob], address: str) -> Iterator[dict[str, object]]:
+    import ray
+
+    ray.init(address=address, runtime_env={"env_vars": THREAD_ENV})
+    remote = ray.remote(num_cpus=1)(run_job)
+    pending = [remote.remote(job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def check_ray_available() -> None:
+    if importlib.util.find_spec("ray") is None:
+        raise RuntimeError("--ray needs the 'ray' package, which is not installed "
+                           "(pip install 'ray[default]'), or run without --ray")
+
+
+def read_trials(path: Path) -> list[dict[str, str]]:
+    """The rows of a trials CSV ([] when there is none yet)."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as stream:
+        reader = csv.DictReader(stream)
+        if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
+            raise ValueError(f"{path}: not a trials file of this version (columns differ); "
+                             "use another --out")
+        return list(reader)
+
+
+class TrialLog:
+    """Appends rows to the CSV as trials finish, flushed, so a crash loses nothing."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        is_new = not path.is_file() or path.stat().st_size == 0
+        self._stream = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._stream, fieldnames=COLUMNS)
+        if is_new:
+            self._writer.writeheader()
+            self._stream.flush()
+
+    def append(self, row: dict[str, object]) -> None:
+        self._writer.writerow(row)
+        self._stream.flush()
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def _duration(seconds: float) -> str:
+    minutes, secs = divmod(round(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m{secs:02d}s" if hours else f"{minutes}m{secs:02d}s"
+
+
+class ProgressBar:
+    """``[#####-----] 3/10  ok 2  elapsed 1m02s  ETA 2m05s`` on stderr; redrawn in place on a
+    terminal, one line per trial otherwise (logs, CI). ETA from this run's mean trial time."""
+
+    WIDTH = 24
+
+    def __init__(self, total: int, stream: TextIO | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.total, self.done, self.ok = total, 0, 0
+        self._stream = stream or sys.stderr
+        self._clock = clock
+        self._start_s = clock()
+        self._tty = self._stream.isatty()
+
+    def update(self, row: dict[str, object]) -> None:
+        self.done += 1
+        self.ok += str(row["success"]) == "1"
+        elapsed_s = self._clock() - self._start_s
+        eta_s = elapsed_s / self.done * (self.total - self.done)
+        filled = self.WIDTH * self.done // max(self.total, 1)
+        line = (f"[{'#' * filled}{'-' * (self.WIDTH - filled)}] {self.done}/{self.total}  "
+                f"ok {self.ok}  elapsed {_duration(elapsed_s)}  ETA {_duration(eta_s)}  "
+                f"last: {row['object']} {row['init']} #{row['trial']} {row['stop_reason']}")
+        end = "\n" if not self._tty or self.done == self.total else ""
+        print(("\r\x1b[K" if self._tty else "") + line, end=end, file=self._stream, flush=True)
+
+
+@dataclass
+class RunStats:
+    run: int  # trials run now
+    skipped: int  # already in the CSV
+    wall_time_s: float
+
+    @property
+    def trials_per_hour(self) -> float | None:
+        return 3600.0 * self.run / self.wall_time_s if self.run and self.wall_time_s else None
+
+
+def run_experiment(
+    jobs: list[TrialJob],
+    csv_path: Path,
+    workers: int = 1,
+    ray_address: str | None = None,
+    progress: ProgressBar | None = None,
+    results: Callable[[list[TrialJob]], Iterable[dict[str, object]]] | None = None,
+) -> RunStats:
+    """Run the jobs not yet in ``csv_path``, appending each row as it finishes."""
+    done = {trial_key(row) for row in read_trials(csv_path)}
+    todo = [job for job in jobs if job.key not in done]
+    if ray_address is not None:
+        check_ray_available()
+    if results is None:
+        results = ((lambda todo: _ray_results(todo, ray_address)) if ray_address is not None
+                   else (lambda todo: _local_results(todo, workers)))
+    start_s = time.monotonic()
+    if todo:
+        progress = progress or ProgressBar(len(todo))
+        trial_log = TrialLog(csv_path)
+        try:
+            for row in results(todo):
+                trial_log.append(row)
+                progress.update(row)
+        finally:
+            trial_log.close()
+    return RunStats(len(todo), len(jobs) - len(todo), time.monotonic() - start_s)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    names = ", ".join(PRESETS)
+    epilog = "presets:\n" + "\n".join(f"  {p.name:13s} {p.summary}" for p in PRESETS.values())
+    parser = argparse.ArgumentParser(
+        prog="estac-experiment", description=__doc__.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=epilog + "\n\n" + __doc__.split("\n", 2)[2],
+    )
+    add_common_arguments(parser)
+    parser.add_argument("name", metavar="NAME", help=f"the preset: {names}")
+    parser.add_argument("--objects", nargs="+", metavar="ID", help="only these catalogue ids")
+    parser.add_argument("--trials", type=int, help="trials per condition (default: the preset's)")
+    parser.add_argument("--controller", help="esc or cma (default: the preset's)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="worker processes (default: all cores)")
+    parser.add_argument("--ray", metavar="ADDRESS", help="run the trials on a Ray cluster")
+    parser.add_argument("--out", type=Path, help="output folder (default: experiments/NAME)")
+    parser.add_argument("--max-time-s", type=float,
+                        help="insertion time budget per trial, simulated seconds "
+                        "(default: the preset's; 900 for the paper's protocols)")
+    parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    return parser
+
+
+def _objects(preset: Preset, args: argparse.Namespace) -> list[str]:
+    assets = args.assets
+    if args.objects:
+        valid = list_objects(assets)
+        unknown = [o for o in args.objects if o not in valid]
+        if unknown:
+            raise ValueError(f"unknown object id {unknown[0]!r}; valid ids: {', '.join(valid)}")
+        return list(dict.fromkeys(args.objects))
+    if preset.objects is not None:
+        return list(preset.objects)
+    present = automate_ids_present(find_assets_dir(assets))
+    if not present:
+        raise ValueError(f"{preset.name} needs the AutoMate meshes and none were found "
+                         "(estac-assets fetch, or --assets DIR)")
+    return present
+
+
+def _request(args: argparse.Namespace) -> tuple[Preset, list[TrialJob]]:
+    preset = PRESETS.get(args.name)
+    if preset is None:
+        raise ValueError(f"unknown experiment {args.name!r}; valid names: {', '.join(PRESETS)}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    trials = preset.trials if args.trials is None else args.trials
+    if trials < 1:
+        raise ValueError(f"--trials must be >= 1, got {trials}")
+    controller = args.controller or preset.controller
+    if controller not in ("esc", "cma"):
+        raise ValueError(f"--controller must be esc or cma, not {controller!r}")
+    max_time_s = preset.max_time_s if args.max_time_s is None else args.max_time_s
+    if not (math.isfinite(max_time_s) and max_time_s > 0):
+        raise ValueError(f"--max-time-s must be > 0, got {max_time_s}")
+    if args.ray is not None:
+        check_ray_available()
+    assets = str(args.assets) if args.assets else None
+    return preset, build_jobs(preset, _objects(preset, args), trials, controller, max_time_s,
+                              assets)
+
+
+def _body(args: argparse.Namespace) -> int:
+    from pipeline.experiment_report import summarise, write_report
+
+    preset, jobs = _request(args)
+    out_dir = args.out or Path("experiments") / preset.name
+    csv_path = out_dir / CSV_NAME
+    stats = run_experiment(jobs, csv_path, args.workers, args.ray)
+    wanted = {job.key for job in jobs}
+    rows = [row for row in read_trials(csv_path) if trial_key(row) in wanted]
+    write_report(preset.name, rows, out_dir)
+    summary = summarise(preset.name, rows, stats.run, stats.skipped, stats.wall_time_s,
+                        len(jobs))
+    summary["out"] = str(out_dir)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"estac-experiment {preset.name}: {stats.run} trials run, {stats.skipped} kept "
+              f"from {csv_path}; tables in {out_dir / 'tables.md'}")
+        for group in summary["groups"]:
+            time_text = ("-" if group["mean_insertion_time_s"] is None
+                         else f"{group['mean_insertion_time_s']:.0f} s")
+            print(f"  {group['object']:6s} chamfer {group['chamfer_mm']} {group['init']:18s} "
+                  f"{group['controller']}: {group['successes']}/{group['n']} inserted, "
+                  f"mean time {time_text}")
+        if stats.trials_per_hour is not None:
+            print(f"  {stats.trials_per_hour:.0f} trials/hour "
+                  f"(wall {stats.wall_time_s:.0f} s, {args.workers} workers)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_tool("estac-experiment", build_parser(), _body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
