@@ -242,11 +242,34 @@ def write_bop_folder(
     return folder
 
 
+def frames_from_recording(path: Path) -> list[RgbdFrame]:
+    """The camera frames of one of the project's ``.mcap`` recordings (``/camera/rgb``,
+    ``/camera/depth_mm``, ``/camera/info``, as ``pipeline.recorded_devices`` writes them)."""
+    from pipeline.recording import read_recording  # the recorder's format, imported on use
+
+    recording = read_recording(path)
+    try:
+        colour, depth, info = (recording.images("/camera/rgb"),
+                               recording.images("/camera/depth_mm"),
+                               recording.topic("/camera/info"))
+    except LookupError as exc:
+        raise ValueError(f"{path} holds no camera frames: {exc}") from exc
+    frames = []
+    for (t_s, rgb), (_, depth_mm), (_, camera_info) in zip(colour, depth, info, strict=False):
+        scale_m = float(camera_info.get("depth_scale_mm", 1.0)) / 1000.0
+        frames.append(RgbdFrame(t_s=t_s, rgb=np.ascontiguousarray(rgb, dtype=np.uint8),
+                                depth_m=(depth_mm.astype(np.float64) * scale_m).astype(np.float32),
+                                K=np.asarray(camera_info["K"], dtype=float).reshape(3, 3)))
+    return frames
+
+
 class ReplayCamera(RgbdCamera):
-    """Frames of a BOP scene folder, in order (``write_bop_folder`` writes them).
+    """Recorded frames, in order: a BOP scene folder (``write_bop_folder`` writes them) or one
+    of the project's ``.mcap`` recordings.
 
     ``read()`` raises ``ReplayFinished`` after the last frame (``loop=True`` starts over).
-    ``ground_truth(frame_id)`` gives ``{obj_id: T_cam_obj}`` from ``scene_gt.json`` if present.
+    ``ground_truth(frame_id)`` gives ``{obj_id: T_cam_obj}`` from ``scene_gt.json`` if present
+    (recordings have none).
     """
 
     def __init__(self, folder: str | Path, loop: bool = False) -> None:
@@ -255,10 +278,18 @@ class ReplayCamera(RgbdCamera):
         self._camera: dict[str, dict] | None = None
         self._gt: dict[str, list[dict]] = {}
         self._ids: list[str] = []
+        self._recorded: list[RgbdFrame] = []
         self._next = 0
         self.last_frame_id: str | None = None
 
     def connect(self) -> None:
+        if self.folder.suffix == ".mcap":
+            self._recorded = frames_from_recording(self.folder)
+            if not self._recorded:
+                raise ValueError(f"{self.folder} holds no camera frames")
+            self._ids = [str(i) for i in range(len(self._recorded))]
+            self._camera, self._gt, self._next = {}, {}, 0
+            return
         camera_file = self.folder / "scene_camera.json"
         if not camera_file.is_file():
             raise FileNotFoundError(f"{self.folder} is not a BOP scene: no scene_camera.json")
@@ -299,6 +330,9 @@ class ReplayCamera(RgbdCamera):
             self._next = 0
         frame_id = self._ids[self._next]
         self._next += 1
+        self.last_frame_id = frame_id
+        if self._recorded:
+            return self._recorded[int(frame_id)]
         entry = self._camera[frame_id]
         bgr = self._image("rgb", frame_id)
         rgb = cv2.cvtColor(bgr if bgr.ndim == 3 else cv2.cvtColor(bgr, cv2.COLOR_GRAY2BGR),
@@ -306,7 +340,6 @@ class ReplayCamera(RgbdCamera):
         depth_raw = self._image("depth", frame_id)
         scale_m = float(entry.get("depth_scale", 1.0)) / 1000.0
         depth_m = (depth_raw.astype(np.float64) * scale_m).astype(np.float32)
-        self.last_frame_id = frame_id
         return RgbdFrame(
             t_s=float(entry.get("estac_t_s", int(frame_id))),
             rgb=rgb,
@@ -326,6 +359,7 @@ class ReplayCamera(RgbdCamera):
 
     def disconnect(self) -> None:
         self._camera = None
+        self._recorded = []
 
 
 class ReplayFinished(TimeoutError):

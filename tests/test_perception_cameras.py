@@ -21,6 +21,8 @@ from perception.cameras import (
     write_bop_folder,
 )
 from perception.optional import MissingDependencyError
+from pipeline.recorded_devices import RecordedCamera
+from pipeline.recording import Recorder
 
 BOX_SIZE_M = (0.04, 0.02, 0.01)
 BOX_OFFSET_M = (0.01, 0.0, 0.005)  # the box spans x -0.01..0.03, y -0.01..0.01, z 0..0.01
@@ -58,6 +60,33 @@ class TestReplayContract(RgbdCameraContract):
         with sim_camera(box_scene) as source:
             frames = [source.read() for _ in range(3)]
         return ReplayCamera(write_bop_folder(tmp_path / "scene", frames))
+
+
+def record(box_scene, path, count: int) -> list:
+    """``count`` frames of the simulated camera, recorded as the pipeline records them."""
+    with Recorder(path, {"test": True}) as recorder:
+        with RecordedCamera(sim_camera(box_scene), recorder) as camera:
+            return [camera.read() for _ in range(count)]
+
+
+class TestRecordingReplayContract(RgbdCameraContract):
+    @pytest.fixture
+    def camera(self, box_scene, tmp_path):
+        record(box_scene, tmp_path / "run.mcap", 3)
+        return ReplayCamera(tmp_path / "run.mcap")
+
+
+def test_a_recording_replays_its_frames(box_scene, tmp_path):
+    frames = record(box_scene, tmp_path / "run.mcap", 2)
+    with ReplayCamera(tmp_path / "run.mcap") as replay:
+        for frame in frames:
+            back = replay.read()
+            np.testing.assert_allclose(back.depth_m, np.round(frame.depth_m * 1000) / 1000,
+                                       atol=1e-6)  # recorded in millimetres
+            assert np.mean(np.abs(back.rgb.astype(int) - frame.rgb)) < 3  # JPEG
+            np.testing.assert_allclose(back.K, frame.K)
+            assert back.t_s == pytest.approx(frame.t_s)
+        assert replay.ground_truth(replay.last_frame_id) == {}
 
 
 def test_realsense_reads_intrinsics_and_depth_scale_from_the_device(monkeypatch):
