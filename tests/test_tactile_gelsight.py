@@ -197,7 +197,8 @@ def test_grabber_returns_only_the_newest_unseen_frame(monkeypatch: pytest.Monkey
         first = sensor.read()
         with camera.lock:
             newest = camera.count % 25
-        assert abs(int(first.image.mean()) - 10 * newest) <= 10 * 2
+        lag = (10 * newest - round(first.image.mean())) % 250  # grey levels count frames mod 25
+        assert lag <= 10 * 2  # at most two frames behind the grabber
         second = sensor.read()
         assert second.t_s > first.t_s
         assert sensor.clock_s() - second.t_s < 0.5
