@@ -1,0 +1,263 @@
+"""estac-experiment: presets, seeds, resuming, the tables' layout and the paper's numbers.
+
+Only ``test_smoke_preset_runs_once_and_resumes`` simulates (two short trials); everything
+else runs on hand-made rows.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pipeline import paper_results as paper
+from pipeline.experiment import (
+    COLUMNS,
+    LOCK_CHAMFER_MM,
+    PRESETS,
+    ProgressBar,
+    TrialJob,
+    build_jobs,
+    derive_seed,
+    main,
+    read_trials,
+    run_experiment,
+    start_theta,
+    trial_key,
+)
+from pipeline.experiment_report import (
+    group_stats,
+    summarise,
+    summary_lines,
+    tables_markdown,
+    write_report,
+)
+
+
+def _jobs(name: str) -> list[TrialJob]:
+    preset = PRESETS[name]
+    return build_jobs(preset, list(preset.objects), preset.trials, preset.controller,
+                      preset.max_time_s)
+
+
+def _row(**fields: object) -> dict[str, str]:
+    """A trials.csv row as csv.DictReader gives it."""
+    row = {name: "" for name in COLUMNS}
+    row.update({"preset": "one-axis", "object": "L4", "chamfer_mm": "0.300", "init": "aligned",
+                "trial": "0", "controller": "esc", "success": "0", "stop_reason": "timeout",
+                "insertion_time_s": "900", "wall_time_s": "300", "max_time_s": "900",
+                "geometry_source": "parametric (estac lock design)"})
+    row.update({k: str(v) for k, v in fields.items()})
+    return row
+
+
+def _trials(n: int, successes: int, time_s: float = 100.0, **fields: object) -> list[dict]:
+    return [_row(trial=i, success=int(i < successes),
+                 stop_reason="success" if i < successes else "timeout",
+                 insertion_time_s=time_s if i < successes else 900, **fields)
+            for i in range(n)]
+
+
+def test_seeds_are_stable_and_distinct_per_trial_but_shared_by_chamfer_and_controller():
+    assert derive_seed("one-axis", "L1", "perturb x=2.5", 0) == 841429564
+    assert derive_seed("smoke", "00346", "vision", 0) == 616387106
+    seeds = {job.seed for job in _jobs("one-axis")}
+    assert len(seeds) == 240 and all(0 <= s < 2**31 for s in seeds)
+    chamfered = TrialJob("vision", "00346", 0.707, "vision", 3, "esc", 900.0)
+    plain = TrialJob("vision", "00346", 0.0, "vision", 3, "cma", 900.0)
+    assert chamfered.seed == plain.seed and chamfered.key != plain.key
+
+
+def test_presets_follow_the_papers_protocols():
+    counts = {name: len(_jobs(name)) for name in ("one-axis", "random-6dof", "vision", "cma")}
+    assert counts == {"one-axis": 240, "random-6dof": 120, "vision": 140, "cma": 96}
+    for name in counts:
+        keys = [job.key for job in _jobs(name)]
+        assert len(set(keys)) == len(keys)
+    vision = _jobs("vision")
+    assert {j.chamfer_mm for j in vision if j.object_id == "00296"} == {0.707, 0.0}
+    assert {j.chamfer_mm for j in vision if j.object_id == "L1"} == {LOCK_CHAMFER_MM}
+    assert {j.controller for j in _jobs("cma")} == {"cma"}
+    smoke = _jobs("smoke")
+    assert len(smoke) <= 3 and all(j.max_time_s <= 60 for j in smoke)
+
+
+def test_lock_chamfer_is_the_locks_design():
+    from models.locks import DEFAULT_CHAMFER_MM
+
+    assert LOCK_CHAMFER_MM == DEFAULT_CHAMFER_MM
+
+
+def test_random_starts_are_drawn_from_the_seed_within_the_papers_ranges():
+    jobs = [TrialJob("random-6dof", "L2", 0.3, "random6dof", i, "esc", 900.0) for i in range(20)]
+    thetas = np.array([start_theta(job) for job in jobs])
+    np.testing.assert_array_equal(thetas, [start_theta(job) for job in jobs])
+    assert np.all(thetas[:, 1] == 0) and np.all(np.abs(thetas[:, [0, 2]]) <= 0.0025)
+    assert np.all(np.abs(thetas[:, 3:]) <= math.radians(10)) and len(np.unique(thetas[:, 0])) == 20
+    one_axis = TrialJob("one-axis", "L2", 0.3, "perturb rz=-5", 0, "esc", 900.0)
+    np.testing.assert_allclose(start_theta(one_axis), [0, 0, 0, 0, 0, math.radians(-5)])
+
+
+def test_resume_runs_only_the_trials_missing_from_the_csv(tmp_path):
+    jobs = _jobs("cma")[:5]
+    csv_path = tmp_path / "trials.csv"
+    ran: list[list[TrialJob]] = []
+
+    def fake_results(todo):
+        ran.append(todo)
+        return [_row(preset=j.preset, object=j.object_id, chamfer_mm=j.chamfer_mm, init=j.init,
+                     trial=j.trial, controller=j.controller) for j in todo]
+
+    sink = io.StringIO()
+    first = run_experiment(jobs[:3], csv_path, results=fake_results, progress=ProgressBar(3, sink))
+    second = run_experiment(jobs, csv_path, results=fake_results, progress=ProgressBar(2, sink))
+    assert (first.run, second.run, second.skipped) == (3, 2, 3)
+    assert [j.key for j in ran[1]] == [j.key for j in jobs[3:]]
+    assert sorted(trial_key(r) for r in read_trials(csv_path)) == sorted(j.key for j in jobs)
+    assert run_experiment(jobs, csv_path, results=fake_results).run == 0 and len(ran) == 2
+    csv_path.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="columns differ"):
+        run_experiment(jobs, csv_path, results=fake_results)
+
+
+def test_progress_bar_shows_count_and_eta():
+    now = [0.0]
+    sink = io.StringIO()
+    bar = ProgressBar(4, sink, clock=lambda: now[0])
+    now[0] = 30.0
+    bar.update(_row(success=1, stop_reason="success"))
+    line = sink.getvalue().strip()
+    assert "1/4" in line and "ok 1" in line and "ETA 1m30s" in line and "elapsed 0m30s" in line
+
+
+def test_one_axis_table_puts_ours_beside_the_papers_cells():
+    rows = (_trials(3, 2, 100.0, init="perturb x=-2.5") + _trials(3, 3, 50.0, init="perturb rz=10")
+            + _trials(3, 0, object="L2", init="perturb x=2.5"))
+    text = tables_markdown("one-axis", rows)
+    header = next(line for line in text.splitlines() if line.startswith("| object | x -2.5 mm"))
+    assert header.split(" | ")[-1] == "rz 10 deg |" and header.count("|") == 22
+    success = text.split("Success rate (%), ours / paper:")[1]
+    l4 = next(line for line in success.splitlines() if line.startswith("| L4 |"))
+    cells = [c.strip() for c in l4.strip("|").split("|")]
+    assert cells[1] == "67 / 100" and cells[2] == "." and cells[20] == "100 / 100"
+    l2 = next(line for line in success.splitlines() if line.startswith("| L2 |"))
+    assert [c.strip() for c in l2.strip("|").split("|")][4] == "0 / 0"
+    times = text.split("Mean insertion time")[1]
+    l4_times = next(line for line in times.splitlines() if line.startswith("| L4 |"))
+    assert [c.strip() for c in l4_times.strip("|").split("|")][1] == "100 / 86"
+    summary = {s["label"]: s for s in summary_lines("one-axis", rows)}
+    assert summary["one-axis"]["n"] == 9 and summary["one-axis"]["success_pct"] == 5 / 9 * 100
+    assert summary["one-axis L4"]["paper_success_pct"] == 98.0
+    assert "one-axis small (1.9 mm, 5 deg)" not in summary  # no small perturbation run
+
+
+def test_random_table_bins_the_drawn_starts():
+    rows = [_row(preset="random-6dof", init="random6dof", trial=i, start_x_mm=x,
+                 start_z_mm=0.5, start_rx_deg=-7, start_ry_deg=1, start_rz_deg=9,
+                 success=int(x > 0), stop_reason="success" if x > 0 else "timeout",
+                 insertion_time_s=200)
+            for i, x in enumerate((-2.2, -1.0, 0.5, 1.0, 2.5))]
+    text = tables_markdown("random-6dof", rows)
+    counts = text.split("Our trials per cell:")[1]
+    l4 = next(line for line in counts.splitlines() if line.startswith("| L4 |"))
+    assert [c.strip() for c in l4.strip("|").split("|")][1:5] == ["1", "1", "2", "1"]
+    assert "| paper | 2 | 9 | 15 | 4 |" in counts
+    success = text.split("Success rate (%), ours / paper:")[1]
+    l4 = next(line for line in success.splitlines() if line.startswith("| L4 |"))
+    assert [c.strip() for c in l4.strip("|").split("|")][1:5] == [
+        "0 / 100", "0 / 100", "100 / 100", "100 / 100"]
+
+
+def test_vision_table_splits_chamfered_and_not():
+    rows = (_trials(10, 8, preset="vision", object="L1", init="vision")
+            + _trials(10, 10, preset="vision", object="00340", chamfer_mm="0.707", init="vision")
+            + _trials(10, 3, preset="vision", object="00340", chamfer_mm="0.000", init="vision"))
+    text = tables_markdown("vision", rows)
+    assert "| L1 | 80 / 80 | . | - | 100 | 10 |" in text
+    assert "| 00340 | 100 / 100 | 30 / 30 | 80 | 100 | 10 + 10 |" in text
+    summary = {s["label"]: s["success_pct"] for s in summary_lines("vision", rows)}
+    assert summary == {"vision locks": 80.0, "vision assemblies chamfered (Ours)": 100.0,
+                       "vision assemblies not chamfered (Ours-NC)": 30.0}
+    groups = group_stats(rows)
+    assert [(g["object"], g["chamfer_mm"], g["successes"]) for g in groups] == [
+        ("L1", "0.300", 8), ("00340", "0.707", 10), ("00340", "0.000", 3)]
+    result = summarise("vision", rows, run=6, skipped=24, wall_time_s=1800.0, requested=30)
+    assert result["trials_per_hour"] == 12.0 and result["projected_wall_h"] == 2.5
+    assert result["success_rate"] == 21 / 30
+
+
+def test_report_writes_tables_notes_and_plots(tmp_path):
+    rows = (_trials(3, 2, init="perturb x=-2.5", max_strain_px=4.0)
+            + _trials(3, 1, init="perturb x=1.9", max_strain_px=0.0))
+    written = write_report("one-axis", rows, tmp_path)
+    assert {p.name for p in written} == {"tables.md", "success_vs_perturbation.png",
+                                         "insertion_times.png"}
+    assert all(p.stat().st_size > 1000 for p in written)
+    notes = (tmp_path / "tables.md").read_text().split("How the simulation differs")[1]
+    assert "no pins" in notes and "3 of 6 trials ran out of time" in notes
+    assert "in 3 of 6 trials it never left the 3 px dead band" in notes
+
+
+def test_paper_results_spot_checks():
+    l4 = [paper.ONE_AXIS_SUCCESS_PCT["L4"][column] for column in paper.ONE_AXIS_COLUMNS]
+    assert l4 == [100] * 11 + [67] + [100] * 8
+    assert paper.ONE_AXIS_TIME_S["L1"][("z", 2.5)] is None
+    assert paper.ONE_AXIS_TIME_S["L2"][("z", 1.9)] == 739
+    assert paper.CMA_SUCCESS_PCT["L3"][("rz", -5.0)] == 100
+    assert np.mean(l4) == pytest.approx(paper.SUMMARY["one-axis L4"][0], abs=0.5)
+    cma = [v for row in paper.CMA_SUCCESS_PCT.values() for v in row.values()]
+    assert np.mean(cma) == pytest.approx(paper.SUMMARY["cma"][0], abs=0.5)
+
+    def mean(table, ids):
+        return np.mean([table[i] for i in ids])
+
+    assert mean(paper.VISION_OURS_PCT, paper.VISION_LOCKS) == 75
+    assert mean(paper.VISION_OURS_PCT, paper.VISION_ASSEMBLIES) == 98
+    assert mean(paper.VISION_OURS_NC_PCT, paper.VISION_ASSEMBLIES) == 50
+    assert mean(paper.VISION_AUTOMATE_PCT, paper.VISION_ASSEMBLIES) == 86
+    for axis in ("x", "z", "rx", "ry", "rz"):
+        n = sum(v for (a, _), v in paper.RANDOM_TRIALS_PER_BIN.items() if a == axis)
+        assert n == paper.RANDOM_TRIALS_PER_LOCK
+    assert paper.RANDOM_TIME_S["L2"][("x", (-2.5, -1.9))] == 1360
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["sideways"], "valid names: one-axis, random-6dof, vision, cma, automate-100, smoke"),
+        (["smoke", "--objects", "99999"], "valid ids"),
+        (["smoke", "--workers", "0"], "--workers must be >= 1"),
+        (["smoke", "--trials", "0"], "--trials must be >= 1"),
+        (["smoke", "--controller", "pid"], "--controller must be esc or cma"),
+        (["smoke", "--max-time-s", "-5"], "--max-time-s must be > 0"),
+        (["smoke", "--ray", "auto"], "'ray' package"),
+    ],
+)
+def test_bad_input_is_one_line_and_runs_nothing(capsys, tmp_path, argv, needle):
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("estac-experiment: error:")
+    assert needle in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_smoke_preset_runs_once_and_resumes(capsys, tmp_path):
+    """The one simulating test: two short trials, then a rerun that runs none."""
+    argv = ["smoke", "--out", str(tmp_path), "--workers", "1", "--json"]
+    assert main(argv) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert (first["n_run"], first["n_skipped"], first["n_trials"]) == (2, 0, 2)
+    assert first["trials_per_hour"] > 0
+    rows = {r["object"]: r for r in read_trials(tmp_path / "trials.csv")}
+    assert rows["00346"]["success"] == "1" and float(rows["00346"]["true_depth_mm"]) > 3.0
+    assert rows["L4"]["stop_reason"] in ("success", "timeout")
+    assert int(rows["L4"]["seed"]) == derive_seed("smoke", "L4", "aligned", 0)
+    assert main(argv) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert (second["n_run"], second["n_skipped"], second["n_trials"]) == (0, 2, 2)
+    assert second["groups"] == first["groups"]
+    assert (tmp_path / "tables.md").read_text().count("| 00346 | 0.707 | vision | esc |") == 1
+    assert (tmp_path / "insertion_times.png").stat().st_size > 1000
