@@ -392,16 +392,21 @@ def register_depth(
         if score_retry > score:
             T_obj_cam, score = T_retry, score_retry
     scene_fine = _subset(scene.voxel_down_sample(config.fine_voxel_m), config.max_scene_points, rng)
-    best_T, best_score = np.eye(4), -1.0
+    refined = []  # (fine agreement, T_obj_cam, fitness)
     for T_start in [T_obj_cam, *roll_alternatives(T_obj_cam, model, depth_m, K, config)]:
         for distance_m in (config.coarse_voxel_m, config.inlier_tolerance_m):
             result = icp_point_to_plane(scene_fine, model.fine, T_start, distance_m, 30)
             T_start = result.transformation
-        score = _score(result.transformation, result.fitness, model.points, model.normals,
-                       depth_m, K, config)
-        if score > best_score:
-            best_T, best_score = np.asarray(result.transformation), score
-    return invert(best_T), float(best_score)
+        T_obj_cam_refined = np.asarray(result.transformation)
+        fine_agreement = visible_agreement(invert(T_obj_cam_refined), model.points,
+                                           model.normals, depth_m, K,
+                                           config.alternative_tolerance_m)
+        refined.append((result.fitness * fine_agreement, T_obj_cam_refined, result.fitness))
+    # the look-alike rolls are told apart at the fine tolerance; the reported score is the
+    # usual one (comparable across estimates)
+    _, best_T, fitness = max(refined, key=lambda item: item[0])
+    score = _score(best_T, fitness, model.points, model.normals, depth_m, K, config)
+    return invert(best_T), float(score)
 
 
 def roll_alternatives(
