@@ -15,7 +15,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType, TracebackType
+from types import TracebackType
 
 import cv2
 import numpy as np
@@ -117,7 +117,6 @@ class RealSenseCamera(RgbdCamera):
 
     def __init__(self, config: RealSenseConfig | None = None) -> None:
         self.config = config or RealSenseConfig()
-        self._rs: ModuleType | None = None
         self._pipeline = None
         self._align = None
         self._depth_scale_m = 0.0
@@ -143,7 +142,7 @@ class RealSenseCamera(RgbdCamera):
         self._depth_scale_m = float(profile.get_device().first_depth_sensor().get_depth_scale())
         intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
         self.K = np.array([[intr.fx, 0.0, intr.ppx], [0.0, intr.fy, intr.ppy], [0.0, 0.0, 1.0]])
-        self._rs, self._pipeline, self._align = rs, pipeline, rs.align(rs.stream.color)
+        self._pipeline, self._align = pipeline, rs.align(rs.stream.color)
         try:
             for _ in range(cfg.warmup_frames):
                 pipeline.wait_for_frames(5000)
