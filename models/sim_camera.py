@@ -96,12 +96,12 @@ class SimRgbdCamera(RgbdCamera):
         self._frame_index = 0
 
     @property
-    def T_world_cam(self) -> NDArray:  # noqa: N802 (frame name)
+    def T_world_cam(self) -> NDArray:
         """Ground-truth camera pose (OpenCV convention); only simulation knows it exactly."""
         return self._T_world_cam.copy()
 
     @T_world_cam.setter
-    def T_world_cam(self, T: NDArray) -> None:  # noqa: N802
+    def T_world_cam(self, T: NDArray) -> None:
         T = np.asarray(T, dtype=float)
         if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
             raise ValueError("T_world_cam must be a 4x4 rigid transform")

@@ -32,6 +32,7 @@ from perception.pose import (
     scene_coarse_cloud,
 )
 from perception.segmentation import DepthSegmenter
+from pipeline.benchmarks.timing import median_ms
 from pipeline.pose_eval import sim_samples, target_symmetry
 
 TARGET_FRAME_MS = 50.0
@@ -42,15 +43,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="00015", help="catalogue id (00015)")
     parser.add_argument("--samples", type=int, default=10, help="pose estimates (10)")
     parser.add_argument("--frames", type=int, default=20, help="rendered frames timed (20)")
-
-
-def _median_ms(function, count: int) -> float:
-    times = []
-    for _ in range(count):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def _textbook_estimate(frame, mask, model, config: IcpConfig) -> np.ndarray:
@@ -76,9 +68,8 @@ def run(args: argparse.Namespace) -> dict:
     model, data = build_viewing_scene(obj, np.eye(4))
     camera = SimRgbdCamera(model, data, np.linalg.inv(samples[0].T_cam_target))
     with camera:
-        camera.read()  # the first frame pays for the GL context
-        frame_ms = _median_ms(camera.read, args.frames)
-        render_ms = _median_ms(camera.render_ideal, args.frames)
+        frame_ms = median_ms(camera.read, args.frames)  # warm-up pays for the GL context
+        render_ms = median_ms(camera.render_ideal, args.frames)
 
     estimator = IcpPoseEstimator()
     prepared = estimator.prepared(obj)
