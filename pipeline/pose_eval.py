@@ -250,7 +250,7 @@ def write_reports(out_dir: Path, results: Sequence[SampleResult], summary: dict,
 
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="estac-pose-eval", description=__doc__.split("\n")[0],
+        prog="estac-pose-eval", description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_common_arguments(parser)
@@ -260,7 +260,8 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--estimator", default="icp", help=f"one of {', '.join(ESTIMATORS)}")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--source", choices=["sim"], default="sim", help="rendered frames")
-    source.add_argument("--replay", type=Path, metavar="DIR", help="a BOP scene folder")
+    source.add_argument("--replay", type=Path, metavar="DIR",
+                        help="a BOP scene folder with scene_gt.json")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, default=None,
                         help="report folder (default: ./pose_eval/<object>)")
