@@ -1,0 +1,40 @@
+"""Issue 5's accuracy targets on a few protocol samples per catalogue target (opt-in: slow).
+
+The full figures come from ``estac-pose-eval --samples 100`` (see the camera-stage report);
+this is the quick regression guard: median te <= 1 mm and re <= 1 deg, and every sample but
+one inside the ESC's basin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from models.catalogue import LOCK_IDS, PAPER_IDS, get_object
+from perception.pose import IcpPoseEstimator
+from perception.segmentation import DepthSegmenter
+from pipeline.pose_eval import _surface_points, evaluate, sim_samples, target_symmetry
+
+SAMPLES = 10
+AMBIGUOUS = {  # geometry the depth image cannot disambiguate
+    "00346": "the plate is symmetric about its own centre, not the hole's axis: a 180 deg turn "
+             "puts the estimate on the twin hole 11.8 mm away",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("object_id", [
+    pytest.param(i, marks=pytest.mark.xfail(reason=AMBIGUOUS[i])) if i in AMBIGUOUS else i
+    for i in (*PAPER_IDS, *LOCK_IDS)
+])
+def test_accuracy_targets(object_id):
+    obj = get_object(object_id)
+    symmetry = target_symmetry(obj)
+    obj = dataclasses.replace(obj, symmetry=symmetry)
+    results, _ = evaluate(sim_samples(obj, SAMPLES, seed=11), obj, IcpPoseEstimator(),
+                          DepthSegmenter(), symmetry, _surface_points(obj.target_mesh, 5000, 0))
+    assert np.median([r.te_mm for r in results]) <= 1.0
+    assert np.median([r.re_deg for r in results]) <= 1.0
+    assert sum(r.within_basin for r in results) >= SAMPLES - 1
