@@ -135,7 +135,7 @@ def target_symmetry(obj: InsertionObject) -> Symmetry:
                            SYMMETRY_TOLERANCE_M, percentile=SYMMETRY_PERCENTILE)
 
 
-def _surface_points(mesh: trimesh.Trimesh, count: int, seed: int) -> NDArray:
+def surface_points(mesh: trimesh.Trimesh, count: int, seed: int) -> NDArray:
     points, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
     return np.asarray(points)
 
@@ -275,7 +275,7 @@ def _body(args: argparse.Namespace) -> int:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     obj = get_object(args.object)
     estimator = make_estimator(args.estimator)
-    points_obj = _surface_points(obj.target_mesh, 20000, seed=0)
+    points_obj = surface_points(obj.target_mesh, 20000, seed=0)
     symmetry = target_symmetry(obj)
     obj = dataclasses.replace(obj, symmetry=symmetry)  # the estimator's hypotheses use it too
     log.info("%s: symmetry order %d (catalogue %d)", obj.object_id, symmetry.order,

@@ -15,7 +15,7 @@ import pytest
 from models.catalogue import LOCK_IDS, PAPER_IDS, get_object
 from perception.pose import IcpPoseEstimator
 from perception.segmentation import DepthSegmenter
-from pipeline.pose_eval import _surface_points, evaluate, sim_samples, target_symmetry
+from pipeline.pose_eval import evaluate, sim_samples, surface_points, target_symmetry
 
 SAMPLES = 10
 AMBIGUOUS = {  # geometry the depth image cannot disambiguate
@@ -34,7 +34,7 @@ def test_accuracy_targets(object_id):
     symmetry = target_symmetry(obj)
     obj = dataclasses.replace(obj, symmetry=symmetry)
     results, _ = evaluate(sim_samples(obj, SAMPLES, seed=11), obj, IcpPoseEstimator(),
-                          DepthSegmenter(), symmetry, _surface_points(obj.target_mesh, 5000, 0))
+                          DepthSegmenter(), symmetry, surface_points(obj.target_mesh, 5000, 0))
     assert np.median([r.te_mm for r in results]) <= 1.0
     assert np.median([r.re_deg for r in results]) <= 1.0
     assert sum(r.within_basin for r in results) >= SAMPLES - 1
