@@ -229,14 +229,19 @@ def _init_worker() -> None:
 
 
 @contextmanager
-def _thread_env() -> Iterator[None]:
-    """Spawned workers inherit the environment at start, before numpy loads its BLAS."""
-    saved = {name: os.environ.get(name) for name in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
+def _one_thread_each() -> Iterator[None]:
+    """This process and the workers it spawns (which inherit the environment at start, before
+    numpy loads its BLAS): headless rendering and one thread each; restored afterwards."""
+    import cv2
+
+    saved_env = {name: os.environ.get(name) for name in THREAD_ENV}
+    saved_threads = cv2.getNumThreads()
+    _init_worker()
     try:
         yield
     finally:
-        for name, value in saved.items():
+        cv2.setNumThreads(saved_threads)
+        for name, value in saved_env.items():
             if value is None:
                 os.environ.pop(name, None)
             else:
@@ -244,23 +249,27 @@ def _thread_env() -> Iterator[None]:
 
 
 def _local_results(jobs: list[TrialJob], workers: int) -> Iterator[dict[str, object]]:
-    if workers <= 1 or len(jobs) <= 1:  # in this process: no start-up cost
-        _init_worker()
-        yield from map(run_job, jobs)
-        return
-    import multiprocessing
+    with _one_thread_each():
+        if workers <= 1 or len(jobs) <= 1:  # in this process: no start-up cost
+            yield from map(run_job, jobs)
+            return
+        import multiprocessing
 
-    with _thread_env(), multiprocessing.get_context("spawn").Pool(
-        min(workers, len(jobs)), initializer=_init_worker
-    ) as pool:
-        yield from pool.imap_unordered(run_job, jobs)
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
+            yield from pool.imap_unordered(run_job, jobs)
+
+
+def _ray_task(job: TrialJob) -> dict[str, object]:
+    _init_worker()
+    return run_job(job)
 
 
 def _ray_results(jobs: list[TrialJob], address: str) -> Iterator[dict[str, object]]:
     import ray
 
     ray.init(address=address, runtime_env={"env_vars": THREAD_ENV})
-    remote = ray.remote(num_cpus=1)(run_job)
+    remote = ray.remote(num_cpus=1)(_ray_task)
     pending = [remote.remote(job) for job in jobs]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
@@ -467,8 +476,10 @@ def _body(args: argparse.Namespace) -> int:
                   f"{group['controller']}: {group['successes']}/{group['n']} inserted, "
                   f"mean time {time_text}")
         if stats.trials_per_hour is not None:
-            print(f"  {stats.trials_per_hour:.0f} trials/hour "
-                  f"(wall {stats.wall_time_s:.0f} s, {args.workers} workers)")
+            where = f"Ray at {args.ray}" if args.ray else f"{args.workers} workers"
+            print(f"  {stats.trials_per_hour:.0f} trials/hour (wall {stats.wall_time_s:.0f} s, "
+                  f"{where}): the whole request would take "
+                  f"{len(jobs) / stats.trials_per_hour:.1f} h")
     return 0
 
 

@@ -23,6 +23,7 @@ AXIS_UNITS = {"x": "mm", "y": "mm", "z": "mm", "rx": "deg", "ry": "deg", "rz": "
 START_COLUMN = {axis: f"start_{axis}_{unit}" for axis, unit in AXIS_UNITS.items()}
 TIMEOUT = "timeout"
 PAPER_VISION_TE_MM = (1.0, 7.0)  # tab:vision_accuracy: per-axis translation errors, mean
+FLIP_DEG = 45.0  # a rotation error this large is a flip onto a near-symmetric pose
 STRAIN_DEAD_BAND_PX = 3.0  # strains below this read as 0 (the authors' tracker)
 
 
@@ -240,9 +241,11 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
     sources = Counter(r["geometry_source"] for r in rows if r["geometry_source"])
     for source, n in sorted(sources.items()):
         if source.startswith("parametric (estac lock"):
-            notes.append(f"{n} trials on the locks' parametric designs ({source}): faces, "
-                         "keyways and chamfers only; no pins, dimples or discs inside, so "
-                         "nothing presses on the key as in the paper's L1-L4.")
+            locks = sorted({r["object"] for r in rows if r["geometry_source"] == source})
+            notes.append(f"{n} trials on our parametric locks ({', '.join(locks)}; "
+                         "models.locks), not the paper's: their pins are spring-loaded slide "
+                         "joints, L4's rotating detainer discs are not modelled (a static "
+                         "keyway), and the real locks' friction and tolerances are unknown.")
         elif "stand-in" in source:
             notes.append(f"{n} trials on parametric stand-ins ({source}): the AutoMate meshes "
                          "were not found.")
@@ -250,15 +253,18 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
     if estimated:
         te = np.array([float(r["te_mm"]) for r in estimated])
         re = np.array([float(r["re_deg"]) for r in estimated])
-        where = ("below" if np.median(te) < PAPER_VISION_TE_MM[0] else
-                 "above" if np.median(te) > PAPER_VISION_TE_MM[1] else "within")
+        median_te = float(np.median(te))
+        where = ("closer to aligned than" if median_te < PAPER_VISION_TE_MM[0] else
+                 "further off than" if median_te > PAPER_VISION_TE_MM[1] else "comparable to")
         notes.append(
-            f"Vision starts: the estimate was off by a median {np.median(te):.2f} mm "
+            f"Vision starts: the estimate was off by a median {median_te:.2f} mm "
             f"(max {te.max():.2f}) and {np.median(re):.2f} deg (max {re.max():.2f}) over "
-            f"{len(estimated)} trials (perception.metrics.pose_error), {where} the paper's "
-            f"{PAPER_VISION_TE_MM[0]:g}-{PAPER_VISION_TE_MM[1]:g} mm per axis "
-            "(tab:vision_accuracy): the simulated camera renders exact depth with exact "
-            "intrinsics and hand-eye calibration.")
+            f"{len(estimated)} trials (perception.metrics.pose_error); "
+            f"{int(np.sum(re > FLIP_DEG))} of them turned by over {FLIP_DEG:g} deg. By "
+            f"translation that is {where} the paper's {PAPER_VISION_TE_MM[0]:g}-"
+            f"{PAPER_VISION_TE_MM[1]:g} mm per axis (tab:vision_accuracy): the simulated "
+            "camera has D435-like depth noise but exact intrinsics and hand-eye calibration, "
+            "and ICP registers the exact mesh (the paper: FoundationPose on real images).")
     strained = [float(r["max_strain_px"]) for r in rows if r["max_strain_px"]]
     if strained:
         quiet = sum(s < STRAIN_DEAD_BAND_PX for s in strained)

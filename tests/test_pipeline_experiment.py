@@ -197,7 +197,8 @@ def test_report_writes_tables_notes_and_plots(tmp_path):
                                          "insertion_times.png"}
     assert all(p.stat().st_size > 1000 for p in written)
     notes = (tmp_path / "tables.md").read_text().split("How the simulation differs")[1]
-    assert "no pins" in notes and "3 of 6 trials ran out of time" in notes
+    assert "parametric locks (L4; models.locks)" in notes
+    assert "3 of 6 trials ran out of time" in notes
     assert "in 3 of 6 trials it never left the 3 px dead band" in notes
 
 
