@@ -37,32 +37,32 @@ class FakeControl:
     def _log(self, name: str, *args) -> None:
         self._robot.calls.append((name, args))
 
-    def setTcp(self, offset):  # noqa: N802 - the SDK's names
+    def setTcp(self, offset):
         self._log("setTcp", offset)
         return True
 
-    def initPeriod(self):  # noqa: N802
+    def initPeriod(self):
         self._log("initPeriod")
         return time.monotonic()
 
-    def waitPeriod(self, t_start):  # noqa: N802
+    def waitPeriod(self, t_start):
         self._log("waitPeriod", t_start)
 
-    def servoL(self, pose, speed, acceleration, time_s, lookahead_s, gain):  # noqa: N802
+    def servoL(self, pose, speed, acceleration, time_s, lookahead_s, gain):
         self._log("servoL", pose, speed, acceleration, time_s, lookahead_s, gain)
         self._robot.pose = list(pose)
         return True
 
-    def moveL(self, pose, speed, acceleration):  # noqa: N802
+    def moveL(self, pose, speed, acceleration):
         self._log("moveL", pose, speed, acceleration)
         self._robot.pose = list(pose)
         return True
 
-    def servoStop(self):  # noqa: N802
+    def servoStop(self):
         self._log("servoStop")
         return True
 
-    def stopScript(self):  # noqa: N802
+    def stopScript(self):
         self._log("stopScript")
 
     def disconnect(self):
@@ -74,7 +74,7 @@ class FakeReceive:
     def __init__(self, robot: FakeRobot) -> None:
         self._robot = robot
 
-    def getActualTCPPose(self):  # noqa: N802
+    def getActualTCPPose(self):
         return list(self._robot.pose)
 
     def disconnect(self):
