@@ -43,13 +43,13 @@ from models.catalogue import (
     find_assets_dir,
     list_objects,
 )
+from models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
 from pipeline import paper_results
 from pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
 
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_TIME_S = 900.0  # as estac-pipeline; the paper states no limit
-LOCK_CHAMFER_MM = 0.3  # models.locks.DEFAULT_CHAMFER_MM: the locks as designed (checked in tests)
 THREAD_ENV = {
     "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1",

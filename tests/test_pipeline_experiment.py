@@ -85,12 +85,6 @@ def test_presets_follow_the_papers_protocols():
     assert len(smoke) <= 3 and all(j.max_time_s <= 60 for j in smoke)
 
 
-def test_lock_chamfer_is_the_locks_design():
-    from models.locks import DEFAULT_CHAMFER_MM
-
-    assert LOCK_CHAMFER_MM == DEFAULT_CHAMFER_MM
-
-
 def test_random_starts_are_drawn_from_the_seed_within_the_papers_ranges():
     jobs = [TrialJob("random-6dof", "L2", 0.3, "random6dof", i, "esc", 900.0) for i in range(20)]
     thetas = np.array([start_theta(job) for job in jobs])
