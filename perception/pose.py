@@ -10,10 +10,13 @@ the depth image, ``time_s`` is the wall time of the call. Estimators are registe
 points sampled from the target mesh (scene -> model: the partial view is a subset of the
 whole surface, so no visibility rendering is needed). Hypotheses come from FPFH + RANSAC and
 from the scene centroid with a grid of orientations (the opening axis on a hemisphere facing
-the camera, times roll steps within one symmetry period, so equivalent orientations of a
-symmetric part are not tried twice); every hypothesis is refined by point-to-plane ICP at the
-coarse voxel size, the best few by coarse-to-fine ICP with a Tukey kernel at full resolution,
-and the winner is the one whose visible surface agrees best with the depth image.
+the camera, times roll steps within one symmetry period: a symmetric part spends the rolls it
+does not need on a finer axis grid). Every hypothesis gets a short point-to-plane ICP with a
+Tukey kernel at the coarse voxel size, the best few a longer one, the winner a full-resolution
+one; last, turns about the opening axis that the depth image agrees with better are refined
+too (look-alike rolls of near-symmetric parts). The score of a pose is the fraction of scene
+points the mesh explains times the fraction of the mesh's camera-facing surface that the depth
+image confirms.
 """
 
 from __future__ import annotations
@@ -195,13 +198,19 @@ def _roll_angles_rad(symmetry: Symmetry, roll_step_deg: float) -> NDArray:
 def orientation_hypotheses(
     model: ModelCloud, axis_directions: int, roll_step_deg: float
 ) -> list[NDArray]:
-    """Rotations R_cam_obj: the opening axis towards the camera, times roll steps."""
+    """Rotations R_cam_obj: the opening axis towards the camera, times roll steps.
+
+    Rolls within one symmetry period only; the rolls a symmetry saves buy a finer grid of
+    axis directions (the same number of hypotheses as a part without symmetry).
+    """
     R_obj_opening = model.T_obj_opening[:3, :3]
+    rolls = _roll_angles_rad(model.symmetry, roll_step_deg)
+    budget = axis_directions * len(_roll_angles_rad(Symmetry(1), roll_step_deg))
     rotations = []
-    for axis_cam in fibonacci_hemisphere(axis_directions):
+    for axis_cam in fibonacci_hemisphere(max(axis_directions, budget // len(rolls))):
         # any rotation taking the opening's z to axis_cam, then roll about that axis
         align, _ = Rotation.align_vectors([axis_cam], [[0.0, 0.0, 1.0]])
-        for roll in _roll_angles_rad(model.symmetry, roll_step_deg):
+        for roll in rolls:
             R_cam_opening = align.as_matrix() @ Rotation.from_rotvec([0, 0, roll]).as_matrix()
             rotations.append(R_cam_opening @ R_obj_opening.T)
     return rotations

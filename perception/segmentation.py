@@ -3,7 +3,7 @@
 ``prompt`` is a pixel ``(u, v)`` on the target (the click the operator gives SAM2), or
 ``None`` for "the object nearest the image centre". Masks are boolean (H, W).
 
-``DepthSegmenter`` is the classical fallback: the table is the dominant plane (RANSAC),
+``DepthSegmenter`` is the classical fallback: the table is a dominant plane (RANSAC),
 what stands above it is clustered (DBSCAN), and the cluster at the prompt (or nearest the
 image centre) is the target. ``Sam2Segmenter`` wraps Meta's SAM2 when it is installed.
 """
@@ -14,6 +14,7 @@ import abc
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
@@ -41,23 +42,56 @@ class DepthSegmenterConfig:
     plane_tolerance_m: float = 0.002  # points this close to the table plane are table
     plane_iterations: int = 300
     plane_samples: int = 20000  # depth points used to fit the plane (seeded subset)
+    max_planes: int = 3  # planes tried as the table, largest first
+    min_plane_fraction: float = 0.1  # a smaller plane is not the table
     cluster_eps_m: float = 0.004  # DBSCAN neighbourhood
     cluster_min_points: int = 3  # DBSCAN core size, in voxels of cluster_eps_m / 2
     min_cluster_points: int = 50  # smaller clusters are noise
+    merge_gap_px: int = 3  # clusters this close in the image are one object
     seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("plane_tolerance_m", "cluster_eps_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("plane_iterations", "plane_samples", "cluster_min_points",
-                     "min_cluster_points"):
+        if not 0 < self.min_plane_fraction < 1:
+            raise ValueError(f"min_plane_fraction must be in (0, 1), got {self.min_plane_fraction}")
+        for name in ("plane_iterations", "plane_samples", "max_planes", "cluster_min_points",
+                     "min_cluster_points", "merge_gap_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 def _subset_index(count: int, limit: int, rng: np.random.Generator) -> NDArray:
     return np.arange(count) if count <= limit else np.sort(rng.choice(count, limit, replace=False))
+
+
+def table_plane(points: NDArray, config: DepthSegmenterConfig) -> tuple[NDArray, float]:
+    """``(normal, offset)`` of the table, ``normal @ p + offset`` > 0 towards the camera.
+
+    The largest planes are found by RANSAC one after the other; the table is the one with the
+    fewest points behind it (a large flat top of the object, seen up close, can hold more
+    points than the visible table, but the table shows around and beyond it).
+    """
+    remaining = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    best: tuple[int, NDArray, float] | None = None
+    for _ in range(config.max_planes):
+        if len(remaining.points) < max(3, config.min_plane_fraction * len(points)):
+            break
+        plane, inliers = remaining.segment_plane(config.plane_tolerance_m, 3,
+                                                 config.plane_iterations)
+        if len(inliers) < config.min_plane_fraction * len(points):
+            break
+        normal, offset = np.asarray(plane[:3]), float(plane[3])
+        if offset < 0:  # orient the normal towards the camera (at the origin)
+            normal, offset = -normal, -offset
+        behind = int(np.count_nonzero(points @ normal + offset < -config.plane_tolerance_m))
+        if best is None or behind < best[0]:
+            best = (behind, normal, offset)
+        remaining = remaining.select_by_index(inliers, invert=True)
+    if best is None:
+        raise ValueError("no table plane in the depth image")
+    return best[1], best[2]
 
 
 def segment_above_plane(
@@ -72,13 +106,8 @@ def segment_above_plane(
     points = backproject(depth_m, K, valid)
     rng = np.random.default_rng(config.seed)
     o3d.utility.random.seed(config.seed)
-    fit = _subset_index(len(points), config.plane_samples, rng)
-    plane, _ = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[fit])).segment_plane(
-        config.plane_tolerance_m, 3, config.plane_iterations
-    )
-    normal, offset = np.asarray(plane[:3]), float(plane[3])
-    if offset < 0:  # orient the plane normal towards the camera (at the origin)
-        normal, offset = -normal, -offset
+    normal, offset = table_plane(points[_subset_index(len(points), config.plane_samples, rng)],
+                                 config)
     above = points @ normal + offset > config.plane_tolerance_m
     if np.count_nonzero(above) < config.min_cluster_points:
         raise ValueError("nothing stands above the table plane")
@@ -104,9 +133,27 @@ def segment_above_plane(
         centres = [np.hypot(cols[labels == i].mean() - target_uv[0],
                             rows[labels == i].mean() - target_uv[1]) for i in ids]
         chosen = ids[int(np.argmin(centres))]
-    mask = np.zeros((height, width), dtype=bool)
-    mask[rows[labels == chosen], cols[labels == chosen]] = True
-    return mask
+    label_image = np.full((height, width), -1, dtype=np.int64)
+    label_image[rows, cols] = labels
+    return merge_touching_clusters(label_image, int(chosen), config.merge_gap_px)
+
+
+def merge_touching_clusters(label_image: NDArray, chosen: int, gap_px: int) -> NDArray:
+    """The mask of cluster ``chosen`` grown by every cluster that touches it in the image.
+
+    One part can fall into several 3D clusters where its depth jumps (a post standing on a
+    disc: the post's wall is a depth edge, and edges lose their depth); in the image they
+    still touch (within ``gap_px``), so they are joined back.
+    """
+    kernel = np.ones((2 * gap_px + 1, 2 * gap_px + 1), dtype=np.uint8)
+    members = {chosen}
+    while True:
+        mask = np.isin(label_image, list(members))
+        grown = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+        touching = set(np.unique(label_image[grown])) - {-1} - members
+        if not touching:
+            return mask
+        members |= touching
 
 
 class DepthSegmenter(Segmenter):

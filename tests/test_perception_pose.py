@@ -94,17 +94,19 @@ def test_registry_names_and_missing_foundationpose():
         make_estimator("foundationpose")
 
 
-def test_symmetric_parts_get_fewer_orientation_hypotheses(case):
+def test_symmetric_parts_trade_rolls_for_axis_directions(case):
     obj, _ = case
-    config = IcpConfig(axis_directions=4, roll_step_deg=60.0)
-    counts = {}
+    config = IcpConfig(axis_directions=4, roll_step_deg=60.0, model_samples=2000)
+    axes, counts = {}, {}
     for order in (1, 2, 0):
-        model = prepare_model(obj.target_mesh, obj.T_target_opening, Symmetry(order),
-                              dataclasses.replace(config, model_samples=2000))
+        model = prepare_model(obj.target_mesh, obj.T_target_opening, Symmetry(order), config)
         rotations = orientation_hypotheses(model, config.axis_directions, config.roll_step_deg)
         assert all(np.allclose(R @ R.T, np.eye(3)) for R in rotations)
+        opening_axes = [R @ obj.T_target_opening[:3, 2] for R in rotations]
+        axes[order] = len(np.unique(np.round(opening_axes, 6), axis=0))
         counts[order] = len(rotations)
-    assert counts == {1: 24, 2: 12, 0: 4}
+    assert counts == {1: 24, 2: 24, 0: 24}  # the same budget ...
+    assert axes == {1: 4, 2: 8, 0: 24}  # ... spent on rolls or on a finer axis grid
 
 
 def test_icp_config_validation_names_the_field():

@@ -87,3 +87,22 @@ def test_sam2_needs_a_checkpoint_and_the_package(tmp_path, monkeypatch):
     monkeypatch.setitem(__import__("sys").modules, "sam2", None)
     with pytest.raises(MissingDependencyError, match="sam2"):
         Sam2Segmenter(checkpoint, "configs/sam2.1/sam2.1_hiera_s.yaml")
+
+
+def test_a_part_split_by_its_own_depth_edges_stays_one_mask():
+    """A post on a disc, clicked on the post: the post's wall is a depth edge that splits the
+    3D clusters, the image keeps them together."""
+    disc = trimesh.creation.cylinder(radius=0.03, height=0.004)
+    disc.apply_translation((0.0, 0.0, 0.002))
+    post = trimesh.creation.cylinder(radius=0.004, height=0.03)
+    post.apply_translation((0.0, 0.0, 0.019))
+    part = trimesh.util.concatenate([disc, post])
+    obj = InsertionObject("post", "post", part, part, np.eye(4), 0.01, "parametric")
+    model, data = build_viewing_scene(obj, np.eye(4))
+    T_world_cam = looking_down(0.25, x_m=0.001)  # above the post: its wall is out of sight
+    with SimRgbdCamera(model, data, T_world_cam) as camera:
+        frame = camera.read()
+        _, ideal = camera.render_ideal()
+    truth = target_mask(ideal, frame.K, T_world_cam)
+    mask = DepthSegmenter().segment(frame, _pixel(frame, T_world_cam, (0.0, 0.0, 0.034)))
+    assert iou(mask, truth) > 0.9
