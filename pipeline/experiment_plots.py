@@ -33,7 +33,6 @@ def _pyplot():
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
     fig.savefig(path, dpi=90)
     _pyplot().close(fig)
     return path
@@ -75,20 +74,24 @@ def plot_success_vs_perturbation(rows: Sequence[Row], path: Path) -> Path | None
     if not axes:
         return None
     plt = _pyplot()
-    fig, panels = plt.subplots(1, len(axes), figsize=(3.2 * len(axes), 3.2), squeeze=False)
+    fig, panels = plt.subplots(1, len(axes), figsize=(3.2 * len(axes), 3.6), squeeze=False)
+    colours = {o: f"C{i}" for i, o in enumerate(sorted({r["object"] for r in rows}))}
+    legend: dict[str, object] = {}
     for panel, axis in zip(panels[0], axes, strict=True):
-        for i, (object_id, points) in enumerate(sorted(_curves(rows, axis).items())):
-            colour = f"C{i}"
+        for object_id, points in sorted(_curves(rows, axis).items()):
             x, y = np.array(sorted(points)).T
-            panel.plot(x, y, "o-", color=colour, label=f"{object_id} sim")
+            (legend[f"{object_id} sim"],) = panel.plot(x, y, "o-", color=colours[object_id])
             theirs = _paper_curve(rows, object_id, axis)
             if theirs:
                 px, py = np.array(sorted(theirs)).T
-                panel.plot(px, py, "--", color=colour, alpha=0.6, label=f"{object_id} paper")
+                (legend[f"{object_id} paper"],) = panel.plot(
+                    px, py, "--", color=colours[object_id], alpha=0.6)
         panel.set_xlabel(f"{axis} ({AXIS_UNITS[axis]})")
         panel.set_ylim(-5, 105)
     panels[0][0].set_ylabel("success (%)")
-    panels[0][-1].legend(fontsize=7)
+    fig.legend(list(legend.values()), list(legend), loc="lower center", fontsize=7,
+               ncol=min(len(legend), 8))
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return _save(fig, path)
 
 
@@ -106,4 +109,5 @@ def plot_insertion_times(rows: Sequence[Row], path: Path) -> Path | None:
     ax.set_xlabel("insertion time of the successes (simulated s)")
     ax.set_ylabel("trials")
     ax.legend(fontsize=7)
+    fig.tight_layout()
     return _save(fig, path)
