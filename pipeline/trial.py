@@ -247,9 +247,11 @@ def _insert(
     # d of the objective: the travel from the start to full depth
     config = InsertionConfig(obj.depth_m + plan.standoff_m, timeout_s=spec.max_time_s)
     if spec.controller == "cma":
-        cma = run_cma_baseline(devices.arm, devices.tactile, CmaConfig(config), frame)
+        cma_config = CmaConfig(config)
+        cma = run_cma_baseline(devices.arm, devices.tactile, cma_config, frame)
+        strain_px = (cma.objective - cma.insertion_error_m) / cma_config.strain_weight_m_per_px
         series = {"theta": cma.theta, "objective": cma.objective,
-                  "insertion_error_m": cma.insertion_error_m}
+                  "insertion_error_m": cma.insertion_error_m, "strain_px": strain_px}
         return cma.reason, series
     result = run_insertion(devices.arm, devices.tactile, config, frame, callback=callback)
     series = {name: getattr(result, name) for name in (
@@ -277,13 +279,10 @@ def run_trial(
     })
     approach(devices, plan.task_frame, report)
     t_start_s = devices.tactile.clock_s()
-    state = {"max_strain_px": 0.0, "depth_mm": 0.0}
 
     def callback(sample: IterationSample) -> None:
-        state["max_strain_px"] = max(state["max_strain_px"], sample.strain_px)
-        state["depth_mm"] = (float(sample.theta_measured[1]) - plan.standoff_m) * 1e3
-        report("insert", {"t_s": sample.t_s, "depth_mm": state["depth_mm"],
-                          "strain_px": sample.strain_px})
+        depth_mm = (float(sample.theta_measured[1]) - plan.standoff_m) * 1e3
+        report("insert", {"t_s": sample.t_s, "depth_mm": depth_mm, "strain_px": sample.strain_px})
         if on_sample is not None:
             on_sample(sample)
 
@@ -304,8 +303,7 @@ def run_trial(
         wall_time_s=time.monotonic() - wall_start,
         final_depth_mm=(float(final_theta[1]) - plan.standoff_m) * 1e3,
         true_depth_mm=None if truth is None else truth * 1e3,
-        max_strain_px=float(np.nanmax(series["strain_px"])) if "strain_px" in series
-        and len(series["strain_px"]) else state["max_strain_px"],
+        max_strain_px=float(np.nanmax(series["strain_px"], initial=0.0)),
         pose_error=plan.vision_error,
         series=series,
     )

@@ -126,3 +126,16 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
     assert replay["tactile_frames"] == len(frames) and replay["strain_px_abs_diff_max"] < 0.5
     assert replay["vision"]["te_mm_vs_logged"] < 0.5
     assert replay["result"]["success"] is True
+
+
+def test_cma_baseline_runs_the_same_trial_from_a_perturbed_start(capsys):
+    """The paper's CMA-ES baseline on a 2 deg twist: same devices, envelope and judge."""
+    argv = ["--object", "00346", "--init", "perturb", "rz=2", "--controller", "cma",
+            "--max-time-s", "120", "--json"]
+    code = main(argv)
+    result = json.loads(capsys.readouterr().out)
+    assert code == (0 if result["success"] else 1)
+    assert result["pose_error"] is None  # no vision in a perturbed start
+    assert result["stop_reason"] in {"success", "timeout", "strain_limit"}
+    assert result["max_strain_px"] >= 0.0
+    assert result["true_depth_mm"] > -5.0  # started at the mouth, not somewhere else
