@@ -201,13 +201,14 @@ def orientation_hypotheses(
     """Rotations R_cam_obj: the opening axis towards the camera, times roll steps.
 
     Rolls within one symmetry period only; the rolls a symmetry saves buy a finer grid of
-    axis directions (the same number of hypotheses as a part without symmetry).
+    axis directions (up to three times as many, within the budget of a part without one).
     """
     R_obj_opening = model.T_obj_opening[:3, :3]
     rolls = _roll_angles_rad(model.symmetry, roll_step_deg)
     budget = axis_directions * len(_roll_angles_rad(Symmetry(1), roll_step_deg))
+    directions = min(max(axis_directions, budget // len(rolls)), 3 * axis_directions)
     rotations = []
-    for axis_cam in fibonacci_hemisphere(max(axis_directions, budget // len(rolls))):
+    for axis_cam in fibonacci_hemisphere(directions):
         # any rotation taking the opening's z to axis_cam, then roll about that axis
         align, _ = Rotation.align_vectors([axis_cam], [[0.0, 0.0, 1.0]])
         for roll in rolls:

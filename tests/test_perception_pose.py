@@ -105,8 +105,8 @@ def test_symmetric_parts_trade_rolls_for_axis_directions(case):
         opening_axes = [R @ obj.T_target_opening[:3, 2] for R in rotations]
         axes[order] = len(np.unique(np.round(opening_axes, 6), axis=0))
         counts[order] = len(rotations)
-    assert counts == {1: 24, 2: 24, 0: 24}  # the same budget ...
-    assert axes == {1: 4, 2: 8, 0: 24}  # ... spent on rolls or on a finer axis grid
+    assert counts == {1: 24, 2: 24, 0: 12}  # at most the budget of a part without symmetry,
+    assert axes == {1: 4, 2: 8, 0: 12}  # spent on rolls or on a finer axis grid
 
 
 def test_icp_config_validation_names_the_field():

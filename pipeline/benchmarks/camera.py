@@ -1,5 +1,6 @@
 """Camera stage speed: a simulated D435 frame (target <= 50 ms at 848x480 RGB-D) and one ICP
-pose estimate (target <= 0.5 s on one core: run with ``OMP_NUM_THREADS=1``).
+pose estimate (target <= 0.5 s on one core: pin it, ``taskset -c 0``; Open3D ignores
+``OMP_NUM_THREADS`` in places).
 
 Baselines in the same run: rendering the same RGB and depth images without the noise model
 (``SimRgbdCamera.render_ideal``, the floor the frame time cannot go below), and the textbook
@@ -8,12 +9,13 @@ both estimators' median errors are reported, so speed is compared at the accurac
 
 Example::
 
-    OMP_NUM_THREADS=1 estac-bench camera --object 00015 --samples 10 --json
+    OMP_NUM_THREADS=1 taskset -c 0 estac-bench camera --object 00015 --samples 10 --json
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -71,9 +73,10 @@ def run(args: argparse.Namespace) -> dict:
         frame_ms = median_ms(camera.read, args.frames)  # warm-up pays for the GL context
         render_ms = median_ms(camera.render_ideal, args.frames)
 
+    symmetry = target_symmetry(obj)
+    obj = dataclasses.replace(obj, symmetry=symmetry)  # as estac-pose-eval does
     estimator = IcpPoseEstimator()
     prepared = estimator.prepared(obj)
-    symmetry = target_symmetry(obj)
     segmenter = DepthSegmenter()
     ours_s, ours_cpu_s, ours_te, ours_re = [], [], [], []
     base_s, base_te, base_re = [], [], []
