@@ -271,8 +271,10 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
         notes.append(
             f"Tactile: the tracked strain (synthetic gel images) peaked at a median "
             f"{np.median(strained):.1f} px per trial (max {max(strained):.1f} px, abort at "
-            f"15 px); in {quiet} of {len(strained)} trials it never left the "
-            f"{STRAIN_DEAD_BAND_PX:g} px dead band, so there the ESC climbed on depth alone.")
+            f"15 px); " + (
+                f"in {quiet} of {len(strained)} trials it never left the "
+                f"{STRAIN_DEAD_BAND_PX:g} px dead band, so there the ESC climbed on depth alone."
+                if quiet else f"it left the {STRAIN_DEAD_BAND_PX:g} px dead band in every trial."))
     timeouts = [r for r in rows if r["stop_reason"] == TIMEOUT]
     if timeouts:
         limit = sorted({r["max_time_s"] for r in timeouts})
