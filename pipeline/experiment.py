@@ -2,7 +2,7 @@
 
 Examples::
 
-    estac-experiment smoke                                # 2 short trials, a minute
+    estac-experiment smoke                                # 2 short trials, under a minute
     estac-experiment vision --objects 00346 L4 --trials 2 --json
     estac-experiment one-axis --workers 2 --out experiments/one-axis
     estac-experiment cma --ray auto                       # the same trials on a Ray cluster
