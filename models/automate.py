@@ -34,6 +34,7 @@ from models.catalogue import (
     load_mesh_m,
     opening_frame,
 )
+from models.symmetry import detect_symmetry
 
 log = logging.getLogger(__name__)
 
@@ -155,23 +156,11 @@ SYMMETRY_TOLERANCE_M = 0.5e-3  # 95th percentile of the rotated surface's distan
 
 
 def rotational_symmetry(target_pts: NDArray, axis_xy: NDArray) -> Symmetry:
-    """The target's symmetry about the vertical axis through ``axis_xy``: continuous if three
-    unrelated angles map its surface onto itself, else the highest of 6, 4, 3, 2 that does."""
-    centred = target_pts - [axis_xy[0], axis_xy[1], 0.0]
-    tree = cKDTree(centred)
-
-    def maps_onto_itself(angle: float) -> bool:
-        c, s = np.cos(angle), np.sin(angle)
-        rotated = centred @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        distance, _ = tree.query(rotated[:: max(1, len(rotated) // 5000)])
-        return float(np.percentile(distance, 95)) < SYMMETRY_TOLERANCE_M
-
-    if all(maps_onto_itself(np.radians(a)) for a in (17.0, 53.0, 101.0)):
-        return Symmetry(0)
-    for order in (6, 4, 3, 2):
-        if maps_onto_itself(2 * np.pi / order):
-            return Symmetry(order)
-    return Symmetry(1)
+    """The target's symmetry about the vertical axis through ``axis_xy``."""
+    T_axis = opening_frame([axis_xy[0], axis_xy[1], 0.0])
+    return detect_symmetry(
+        target_pts, T_axis, SYMMETRY_TOLERANCE_M, orders=(6, 4, 3, 2), percentile=95.0
+    )
 
 
 def vertical_crossings(mesh: trimesh.Trimesh, xy: NDArray) -> NDArray:

@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from models.catalogue import Symmetry
+from models.symmetry import rot_z
 
 
 @dataclass(frozen=True)
@@ -39,11 +40,6 @@ class PoseError:
     def within_basin(self, te_max_m: float = 2.5e-3, re_max_deg: float = 5.0) -> bool:
         """Whether the ESC can start from this estimate (its basin of attraction)."""
         return self.te_m <= te_max_m and self.re_deg <= re_max_deg
-
-
-def _rot_z(angle_rad: float) -> NDArray:
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotation_angle_deg(R: NDArray) -> float:
@@ -66,9 +62,9 @@ def symmetric_rotation_error(R_err: NDArray, symmetry: Symmetry) -> NDArray:
     # trace(R_err Rz(phi)) = (A00 + A11) cos phi + (A01 - A10) sin phi + A22: maximised at
     best = float(np.arctan2(R_err[0, 1] - R_err[1, 0], R_err[0, 0] + R_err[1, 1]))
     if symmetry.order == 0:
-        return R_err @ _rot_z(best)
+        return R_err @ rot_z(best)
     step = 2.0 * np.pi / symmetry.order
-    candidates = [R_err @ _rot_z(step * k) for k in range(symmetry.order)]
+    candidates = [R_err @ rot_z(step * k) for k in range(symmetry.order)]
     return min(candidates, key=lambda R: -np.trace(R))
 
 
@@ -126,33 +122,3 @@ def mean_std_abs(values: NDArray) -> tuple[float, float]:
     if absolute.size == 0:
         raise ValueError("no values to summarise")
     return float(absolute.mean()), float(absolute.std())
-
-
-def detect_symmetry(
-    points_obj: NDArray,
-    T_obj_opening: NDArray,
-    tolerance_m: float,
-    orders: tuple[int, ...] = (8, 6, 4, 3, 2),
-    percentile: float = 99.0,
-) -> Symmetry:
-    """The rotational symmetry of a sampled surface about the opening's z axis.
-
-    ``points_obj`` (N, 3) are surface samples in the object frame. A rotation by 2 pi / n is a
-    symmetry when the rotated points lie within ``tolerance_m`` of the samples for all but
-    ``100 - percentile`` % of them (a high percentile, so that small features such as a
-    keyway or a hexagonal recess break the symmetry); continuous (order 0) when several
-    irrational-ish angles all pass. The highest order that passes wins; 1 when none does.
-    """
-    points_open = (np.asarray(points_obj) - T_obj_opening[:3, 3]) @ T_obj_opening[:3, :3]
-    tree = cKDTree(points_open)
-
-    def maps_onto_itself(angle_rad: float) -> bool:
-        distances, _ = tree.query(points_open @ _rot_z(angle_rad).T)
-        return float(np.percentile(distances, percentile)) <= tolerance_m
-
-    if all(maps_onto_itself(np.radians(a)) for a in (17.0, 33.0, 71.0, 137.0)):
-        return Symmetry(0)
-    for order in orders:
-        if maps_onto_itself(2.0 * np.pi / order):
-            return Symmetry(order)
-    return Symmetry(1)

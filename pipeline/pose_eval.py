@@ -29,8 +29,9 @@ import trimesh
 from numpy.typing import NDArray
 
 from models.catalogue import InsertionObject, Symmetry, get_object
+from models.symmetry import detect_symmetry
 from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
-from perception.metrics import add_or_adds_m, detect_symmetry, mean_std_abs, pose_error
+from perception.metrics import add_or_adds_m, mean_std_abs, pose_error
 from perception.pose import ESTIMATORS, PoseEstimator, make_estimator
 from perception.protocol import camera_angles_deg, sample_camera_poses
 from perception.segmentation import DepthSegmenter, Segmenter

@@ -8,11 +8,11 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from models.catalogue import Symmetry
+from models.symmetry import detect_symmetry
 from perception.metrics import (
     add_m,
     add_or_adds_m,
     adds_m,
-    detect_symmetry,
     mean_std_abs,
     pose_error,
     rotation_angle_deg,
