@@ -15,13 +15,13 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from perception.optional import import_optional
+from tactile.device import Device
 
 log = logging.getLogger(__name__)
 
@@ -34,36 +34,12 @@ class RgbdFrame:
     K: NDArray
 
 
-class RgbdCamera(abc.ABC):
+class RgbdCamera(Device):
     """A colour + aligned depth camera: ``connect()``, ``read()``, ``disconnect()``."""
-
-    @abc.abstractmethod
-    def connect(self) -> None:
-        """Open the device; raise ``ConnectionError`` with one clear line when it cannot."""
 
     @abc.abstractmethod
     def read(self, timeout_s: float = 1.0) -> RgbdFrame:
         """The newest frame, waiting up to ``timeout_s`` (``TimeoutError`` otherwise)."""
-
-    @abc.abstractmethod
-    def disconnect(self) -> None:
-        """Release the device; safe to call twice."""
-
-    @property
-    @abc.abstractmethod
-    def is_connected(self) -> bool: ...
-
-    def __enter__(self) -> RgbdCamera:
-        self.connect()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.disconnect()
 
 
 def backproject(depth_m: NDArray, K: NDArray, mask: NDArray) -> NDArray:
