@@ -139,3 +139,12 @@ def test_cma_baseline_runs_the_same_trial_from_a_perturbed_start(capsys):
     assert result["stop_reason"] in {"success", "timeout", "strain_limit"}
     assert result["max_strain_px"] >= 0.0
     assert result["true_depth_mm"] > -5.0  # started at the mouth, not somewhere else
+
+
+def test_vision_initialised_insertion_of_a_lock(capsys):
+    """L4 (disc-detainer face sloping to the keyway): camera start, then the ESC pushes in."""
+    assert main(["--object", "L4", "--seed", "0", "--max-time-s", "200", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["success"] and result["geometry_source"].startswith("parametric")
+    assert result["true_depth_mm"] > 20.0 - 1.5
+    assert result["max_strain_px"] > 3.0  # it touched the keyway on the way in
