@@ -291,6 +291,23 @@ class SimWorld:
             T_pad_head=self._head_offset(self._state()),
         )
 
+    def penetration_at_m(self, T_world_tcp: NDArray) -> float:
+        """How deep the held part, resting on the pads with the tool at ``T_world_tcp``, would
+        cut into the world (0 when free): for placing simulated starts. The state is restored."""
+        m = self._tool_mocap
+        saved = (self.data.mocap_pos[m].copy(), self.data.mocap_quat[m].copy(),
+                 self.data.qpos.copy(), self.data.qvel.copy())
+        try:
+            self.data.mocap_pos[m] = T_world_tcp[:3, 3]
+            self.data.mocap_quat[m] = quat_wxyz(T_world_tcp[:3, :3])
+            self.data.qpos[:] = self.model.qpos0
+            mujoco.mj_forward(self.model, self.data)
+            return self._held_contacts()[1]
+        finally:
+            self.data.mocap_pos[m], self.data.mocap_quat[m] = saved[0], saved[1]
+            self.data.qpos[:], self.data.qvel[:] = saved[2], saved[3]
+            mujoco.mj_forward(self.model, self.data)
+
     def _held_contacts(self) -> tuple[float, float]:
         """Total normal force on the held part and its deepest penetration."""
         force = np.zeros(6)

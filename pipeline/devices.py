@@ -54,6 +54,9 @@ class Devices:
     def true_insertion_depth_m(self) -> float | None:
         return None
 
+    def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
+        return None
+
     def __enter__(self) -> Devices:
         try:
             for device in (self.arm, self.tactile, self.camera):
@@ -97,6 +100,10 @@ class SimDevices(Devices):
 
     def true_insertion_depth_m(self) -> float | None:
         return self.world.ground_truth().insertion_depth_m
+
+    def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
+        """How deep the held part would cut into the target with the TCP at ``tcp_pose``."""
+        return self.world.penetration_at_m(ur_pose_to_matrix(tcp_pose))
 
 
 def _random_target_pose(rng: np.random.Generator) -> NDArray:

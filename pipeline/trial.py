@@ -19,11 +19,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import trimesh
 from numpy.typing import NDArray
 
 from control.cma_baseline import CmaConfig, run_cma_baseline
-from control.frames import TaskFrame, invert, matrix_to_ur_pose, ur_pose_to_matrix
+from control.frames import TaskFrame, matrix_to_ur_pose
 from control.insertion import InsertionConfig, IterationSample, run_insertion
 from control.safety import GuardedArm, SafetyEnvelope, StopReason
 from models.catalogue import InsertionObject
@@ -42,7 +41,10 @@ RANDOM_ROTATION_RAD = math.radians(10.0)  # ... and +-10 deg about each axis
 PRE_APPROACH_M = 0.02  # the approach stops this far back along the axis before the start
 APPROACH_SPEED_M_S = 0.02
 FINAL_APPROACH_SPEED_M_S = 0.005
-TILT_MARGIN_M = 0.0005  # perturbed starts: clear of the face by this much
+START_CLEARANCE_M = 0.0005  # perturbed starts rest at least this far from the target ...
+STANDOFF_STEP_M = 0.00025  # ... found by backing off along the axis in these steps ...
+MAX_STANDOFF_M = 0.015  # ... up to this far
+PENETRATION_TOLERANCE_M = 1e-5
 JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth
 
 
@@ -199,32 +201,33 @@ def plan_start(
         raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
     at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
     theta = spec.init.start_theta(rng)
-    standoff_m = max(spec.standoff_m, tilt_clearance_m(obj, at_mouth, theta))
+    standoff_m = start_standoff_m(devices, at_mouth, theta, spec.standoff_m)
     theta[1] -= standoff_m
     frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
     return StartPlan(frame, standoff_m, None)
 
 
-def tilt_clearance_m(obj: InsertionObject, at_mouth: TaskFrame, theta: NDArray) -> float:
-    """How far back a perturbed start must be so that no point of the held part starts below
-    the mouth's plane deeper than it does when aligned (plus ``TILT_MARGIN_M``).
+def start_standoff_m(
+    devices: Devices, at_mouth: TaskFrame, theta: NDArray, minimum_m: float
+) -> float:
+    """How far back along the axis a perturbed start must be for the held part to rest at
+    least ``START_CLEARANCE_M`` clear of the target (ground truth: simulation only).
 
-    A part turned about its tip with the tip on the mouth would otherwise start inside the
-    target's face; the paper's perturbed starts sat just in front of the opening.
+    A part shifted sideways onto a face that slopes up, or turned about its tip on the mouth,
+    would otherwise start pressed into the target; the paper's perturbed starts sat in front
+    of the opening.
     """
-    T_tip_held = invert(obj.T_target_tip)
-    vertices = np.asarray(obj.held_mesh.vertices)
-    T_base_opening = at_mouth.T_base_task  # origin on the mouth, in the aligned task frame
-    axis_out = -T_base_opening[:3, 1]  # +z of the opening: out of the hole
-
-    def deepest_m(tcp_pose: NDArray) -> float:
-        points = trimesh.transform_points(
-            vertices, ur_pose_to_matrix(tcp_pose) @ T_tip_held
-        )
-        return float(np.max(-(points - T_base_opening[:3, 3]) @ axis_out))
-
-    extra_m = deepest_m(at_mouth.tcp_pose(theta)) - deepest_m(at_mouth.tcp_pose(np.zeros(6)))
-    return max(0.0, extra_m) + TILT_MARGIN_M
+    back_m = minimum_m
+    while back_m <= MAX_STANDOFF_M:
+        probe = theta.copy()
+        probe[1] -= back_m - START_CLEARANCE_M
+        penetration_m = devices.ground_truth_penetration_m(at_mouth.tcp_pose(probe))
+        if penetration_m is None:
+            raise ValueError("perturbed starts need ground truth: simulation only")
+        if penetration_m <= PENETRATION_TOLERANCE_M:
+            return back_m
+        back_m += STANDOFF_STEP_M
+    raise ValueError(f"no start within {MAX_STANDOFF_M * 1e3:.0f} mm of the mouth is clear")
 
 
 def approach(devices: Devices, frame: TaskFrame, progress: Progress) -> None:

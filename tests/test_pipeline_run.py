@@ -12,7 +12,7 @@ from control.frames import TaskFrame, matrix_to_ur_pose
 from pipeline.devices import load_hand_eye
 from pipeline.recording import read_recording
 from pipeline.run import main
-from pipeline.trial import TILT_MARGIN_M, InitSpec, tilt_clearance_m
+from pipeline.trial import STANDOFF_STEP_M, START_CLEARANCE_M, InitSpec, start_standoff_m
 
 JSON_KEYS = {
     "object", "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
@@ -45,16 +45,24 @@ def test_init_spec_errors_name_the_problem(words, message):
         InitSpec.parse(words)
 
 
-def test_tilted_starts_clear_the_face_by_the_tilt_of_the_part():
-    from models.parametric import stand_in
+def test_perturbed_starts_rest_clear_of_the_target():
+    """L4's face slopes up away from the keyway: a start 2.5 mm aside must back off."""
+    from models.catalogue import get_object
+    from pipeline.devices import build_sim_devices
 
-    obj = stand_in("00346")
-    T_base_opening = np.asarray(obj.T_target_opening, dtype=float)
+    devices = build_sim_devices(get_object("L4"), seed=0)
+    T_base_opening = devices.ground_truth_T_base_opening()
     at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
-    assert tilt_clearance_m(obj, at_mouth, np.zeros(6)) == pytest.approx(TILT_MARGIN_M)
-    radius_m = 0.5 * float(np.ptp(obj.held_mesh.vertices[:, 0]))
-    tilted = tilt_clearance_m(obj, at_mouth, np.array([0, 0, 0, math.radians(10), 0, 0]))
-    assert tilted == pytest.approx(radius_m * math.sin(math.radians(10)) + TILT_MARGIN_M, rel=0.3)
+    assert start_standoff_m(devices, at_mouth, np.zeros(6), 0.0) == 0.0  # aligned: the mouth
+    theta = np.array([-0.0025, 0.0, 0.0, 0.0, 0.0, 0.0])
+    back_m = start_standoff_m(devices, at_mouth, theta, 0.0)
+    assert back_m > START_CLEARANCE_M
+    start = theta.copy()
+    start[1] -= back_m
+    assert devices.ground_truth_penetration_m(at_mouth.tcp_pose(start)) == 0.0
+    start[1] += START_CLEARANCE_M + STANDOFF_STEP_M  # any closer and it cuts into the face
+    assert devices.ground_truth_penetration_m(at_mouth.tcp_pose(start)) > 0.0
+    assert start_standoff_m(devices, at_mouth, theta, 0.005) == 0.005  # the user's stand-off
 
 
 def _one_line_error(capsys, argv, needle):
