@@ -44,6 +44,8 @@ PIECE_RGBA = (0.9, 0.4, 0.3, 0.5)  # collision pieces (group 3, hidden unless as
 # Names looked up by models.world once the model is compiled.
 TOOL_BODY = "tool"
 HELD_BODY = "held"
+FINGER_BODY = "finger"  # the compliant finger that carries the pads
+FINGER_JOINTS = ("finger_x", "finger_y", "finger_z")
 TARGET_BODY = "target"
 COMPLIANCE_JOINTS = ("slip_x", "slip_y", "press_z", "tilt_x", "tilt_y", "twist_z")
 
@@ -108,6 +110,11 @@ class GraspCompliance:
     rotational_damping_nm_s_rad: float = 2e-3
     translational_armature_kg: float = 0.05
     rotational_armature_kg_m2: float = 2e-5
+    # The compliant gripper's fingers, in series with the gel and invisible to its camera
+    # (the paper: "a compliant gripper"): a press of 1 mm against a face splits into gel
+    # slip the camera sees and finger deflection it does not, in inverse ratio to stiffness.
+    finger_stiffness_n_m: float = 1500.0
+    finger_damping_n_s_m: float = 15.0
 
     @classmethod
     def rotation_locked(cls) -> GraspCompliance:
@@ -201,6 +208,18 @@ def _set_held_inertia(body: mujoco.MjsBody, mesh: trimesh.Trimesh, T_body_mesh: 
         inertia[0, 2],
         inertia[1, 2],
     ]
+
+
+def _add_finger(body: mujoco.MjsBody, compliance: GraspCompliance) -> None:
+    """Three spring slides (pad frame) between the tool and the pads."""
+    for axis, name in zip(np.eye(3), FINGER_JOINTS, strict=True):
+        joint = body.add_joint()
+        joint.name = name
+        joint.type = mujoco.mjtJoint.mjJNT_SLIDE
+        joint.axis = axis.tolist()
+        joint.stiffness = [compliance.finger_stiffness_n_m, 0.0, 0.0]
+        joint.damping = [compliance.finger_damping_n_s_m, 0.0, 0.0]
+        joint.armature = compliance.translational_armature_kg
 
 
 def _add_compliance(body: mujoco.MjsBody, compliance: GraspCompliance) -> None:
@@ -335,12 +354,17 @@ def build_scene(
     tool.pos = T_world_tcp[:3, 3].tolist()
     tool.quat = quat_wxyz(T_world_tcp[:3, :3]).tolist()
     T_tcp_pad = np.linalg.inv(obj.T_target_tip) @ grasp.T_held_pad
-    _add_pads(tool, T_tcp_pad, grasp)
+    finger = tool.add_body()
+    finger.name = FINGER_BODY
+    finger.pos = T_tcp_pad[:3, 3].tolist()
+    finger.quat = quat_wxyz(T_tcp_pad[:3, :3]).tolist()
+    finger.mass = 0.01  # massless in effect: the armature carries the dynamics
+    finger.inertia = [1e-7, 1e-7, 1e-7]
+    _add_finger(finger, config.compliance)
+    _add_pads(finger, np.eye(4), grasp)
 
-    held = tool.add_body()
+    held = finger.add_body()
     held.name = HELD_BODY
-    held.pos = T_tcp_pad[:3, 3].tolist()
-    held.quat = quat_wxyz(T_tcp_pad[:3, :3]).tolist()
     T_pad_held = np.linalg.inv(grasp.T_held_pad)
     _set_held_inertia(held, obj.held_mesh, T_pad_held)
     _add_compliance(held, config.compliance)

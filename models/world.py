@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from control.frames import invert, transform
 from models.catalogue import Grasp, InsertionObject
 from models.scene import (
+    FINGER_BODY,
     HELD_BODY,
     TOOL_BODY,
     ConvexPieces,
@@ -155,6 +156,7 @@ class SimWorld:
         )
         self._tool_mocap = int(self.model.body(TOOL_BODY).mocapid[0])
         self._held_body = self.model.body(HELD_BODY).id
+        self._finger_body = self.model.body(FINGER_BODY).id
         self.T_tcp_pad = invert(obj.T_target_tip) @ self.grasp.T_held_pad
         self._T_pad_tcp = invert(self.T_tcp_pad)
         self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
@@ -162,7 +164,7 @@ class SimWorld:
         self._tool_moving = False  # at rest on its target: no servo update needed
         self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
         self._target_quat = self.data.mocap_quat[self._tool_mocap].copy()
-        # per control tick: time, then tool pos (3) + quat (4), held body pos (3) + xmat (9)
+        # per control tick: time, then pad pos (3) + quat (4), held body pos (3) + xmat (9)
         self._history = np.full((HISTORY_LENGTH, 20), -np.inf)
         self._history_count = 0
         mujoco.mj_forward(self.model, self.data)
@@ -243,18 +245,19 @@ class SimWorld:
     # --- what the gel camera sees -----------------------------------------------------------
     def _head_offset(self, state: NDArray) -> NDArray:
         """The head's pose in its rest pose on the pads (identity when nothing pushes), from a
-        history row: tool pos, quat, held body pos, xmat."""
-        R_world_tool = np.empty(9)
-        mujoco.mju_quat2Mat(R_world_tool, state[3:7])
-        T_world_tool = transform(R_world_tool.reshape(3, 3), state[:3])
+        history row: pad (finger) pos, quat, held body pos, xmat. The finger's own deflection
+        is not in it: the gel camera rides on the pads."""
+        R_world_pad = np.empty(9)
+        mujoco.mju_quat2Mat(R_world_pad, state[3:7])
+        T_world_pad = transform(R_world_pad.reshape(3, 3), state[:3])
         T_world_held = transform(state[10:19].reshape(3, 3), state[7:10])
-        return invert(T_world_tool @ self.T_tcp_pad) @ T_world_held
+        return invert(T_world_pad) @ T_world_held
 
     def _state(self, out: NDArray | None = None) -> NDArray:
-        """Tool pos, quat, held body pos, xmat: the 19 numbers ``_head_offset`` needs."""
-        m, b = self._tool_mocap, self._held_body
+        """Pad pos, quat, held body pos, xmat: the 19 numbers ``_head_offset`` needs."""
+        f, b = self._finger_body, self._held_body
         out = np.empty(19) if out is None else out
-        out[:3], out[3:7] = self.data.mocap_pos[m], self.data.mocap_quat[m]
+        out[:3], out[3:7] = self.data.xpos[f], self.data.xquat[f]
         out[7:10], out[10:] = self.data.xpos[b], self.data.xmat[b]
         return out
 

@@ -89,10 +89,11 @@ def test_scene_builds_steps_and_renders(world: SimWorld) -> None:
 def test_held_object_hangs_on_the_gel_in_free_air(world: SimWorld) -> None:
     world.advance(0.5)
     truth = world.ground_truth()
-    # about m g / k: a few hundredths of a millimetre of sag, no contact
+    # about m g / k: a few hundredths of a millimetre of slip in the gel, no contact; the
+    # softer finger in series adds about a tenth of a millimetre of sag the gel does not see
     assert truth.contact_force_n == 0.0
     assert 0 < np.linalg.norm(truth.T_pad_head[:3, 3]) < 5e-5
-    assert truth.insertion_depth_m == pytest.approx(-0.02, abs=1e-4)
+    assert truth.insertion_depth_m == pytest.approx(-0.02, abs=2.5e-4)
 
 
 def test_aligned_push_inserts_to_depth(world: SimWorld) -> None:

@@ -35,7 +35,9 @@ from models.world import SimWorld
 
 OFFSET_M = 0.002
 DEPTH_TOLERANCE_M = 5e-4  # the paper's success criterion
-OVERTRAVEL_M = 5e-4  # the tool goes this far past full depth, against springs and gravity
+# the tool goes this far past full depth, against the pins' springs and gravity: the grasp
+# (gel and finger in series, about 1 N/mm) gives way under the pins' push
+OVERTRAVEL_M = 1.5e-3
 ALL_DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))  # unit offsets along the opening's x, y
 # L1's face rises away from its 2.3 mm keyway on both sides and below it, L4's around its
 # D-shaped keyway: from those sides a 2 mm blade offset is funnelled in.
@@ -85,7 +87,7 @@ def _check_blocked_off_axis(obj: InsertionObject, directions: tuple[tuple[int, i
         offset_m = (OFFSET_M * direction[0], OFFSET_M * direction[1])
         truth = _pushed(obj, offset_m, GraspCompliance.rotation_locked()).ground_truth()
         assert truth.insertion_depth_m < 0.25 * obj.depth_m, f"slid in from {offset_m}"
-        assert truth.contact_force_n > 5.0
+        assert truth.contact_force_n > 3.0  # pressed on the rim through the ~1 N/mm grasp
 
 
 @pytest.fixture(scope="module", params=[*PAPER_IDS, *LOCK_IDS])
