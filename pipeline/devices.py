@@ -51,7 +51,8 @@ class Devices:
     def ground_truth_T_base_opening(self) -> NDArray | None:
         return None
 
-    def true_insertion_depth_m(self) -> float | None:
+    def true_insertion_m(self) -> tuple[float, float] | None:
+        """(depth below the mouth, distance from the hole's axis) of the held tip."""
         return None
 
     def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
@@ -98,8 +99,9 @@ class SimDevices(Devices):
     def ground_truth_T_base_opening(self) -> NDArray | None:
         return self.world.T_world_opening.copy()
 
-    def true_insertion_depth_m(self) -> float | None:
-        return self.world.ground_truth().insertion_depth_m
+    def true_insertion_m(self) -> tuple[float, float] | None:
+        truth = self.world.ground_truth()
+        return truth.insertion_depth_m, truth.lateral_error_m
 
     def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
         """How deep the held part would cut into the target with the TCP at ``tcp_pose``."""

@@ -210,7 +210,12 @@ def _body(args: argparse.Namespace) -> int:
               f"{result.insertion_time_s:.1f} s; depth {result.final_depth_mm:.2f} mm{truth}; "
               f"max strain {result.max_strain_px:.1f} px; wall {result.wall_time_s:.1f} s")
     if not result.success:
-        print(f"estac-pipeline: not inserted: {result.stop_reason}", file=sys.stderr)
+        reason = result.stop_reason
+        if result.controller_success:  # the arm says in, ground truth says otherwise
+            reason = (f"the controller reported success, but the tip is "
+                      f"{result.true_lateral_mm:.1f} mm off the hole's axis at "
+                      f"{result.true_depth_mm:.1f} mm depth")
+        print(f"estac-pipeline: not inserted: {reason}", file=sys.stderr)
         return 1
     return 0
 

@@ -45,7 +45,8 @@ START_CLEARANCE_M = 0.0005  # perturbed starts rest at least this far from the t
 STANDOFF_STEP_M = 0.00025  # ... found by backing off along the axis in these steps ...
 MAX_STANDOFF_M = 0.015  # ... up to this far
 PENETRATION_TOLERANCE_M = 1e-5
-JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth
+JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth ...
+JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on this hole's axis (00346 has a twin hole)
 
 
 class PerceptionFailed(RuntimeError):
@@ -128,6 +129,7 @@ class TrialResult:
     wall_time_s: float
     final_depth_mm: float  # past the (estimated) mouth along the axis, from the measured TCP
     true_depth_mm: float | None  # ground truth, simulation only
+    true_lateral_mm: float | None  # the tip's distance from the hole's axis, ground truth
     max_strain_px: float
     pose_error: dict[str, float] | None  # te_mm, re_deg of the vision estimate (simulation)
     series: dict[str, NDArray] = field(default_factory=dict, repr=False)
@@ -142,6 +144,7 @@ class TrialResult:
             "wall_time_s": self.wall_time_s,
             "final_depth_mm": self.final_depth_mm,
             "true_depth_mm": self.true_depth_mm,
+            "true_lateral_mm": self.true_lateral_mm,
             "max_strain_px": self.max_strain_px,
             "pose_error": self.pose_error,
             "geometry_source": self.geometry_source,
@@ -291,10 +294,12 @@ def run_trial(
 
     reason, series = _insert(devices, plan, obj, spec, callback)
     final_theta = plan.task_frame.theta(devices.arm.tcp_pose())
-    truth = devices.true_insertion_depth_m()
+    truth = devices.true_insertion_m()
     controller_success = reason.is_success
     success = controller_success and (
-        truth is None or truth >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
+        truth is None
+        or (truth[0] >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
+            and truth[1] <= JUDGE_LATERAL_TOLERANCE_M)
     )
     result = TrialResult(
         object_id=obj.object_id,
@@ -305,7 +310,8 @@ def run_trial(
         insertion_time_s=devices.tactile.clock_s() - t_start_s,
         wall_time_s=time.monotonic() - wall_start,
         final_depth_mm=(float(final_theta[1]) - plan.standoff_m) * 1e3,
-        true_depth_mm=None if truth is None else truth * 1e3,
+        true_depth_mm=None if truth is None else truth[0] * 1e3,
+        true_lateral_mm=None if truth is None else truth[1] * 1e3,
         max_strain_px=float(np.nanmax(series["strain_px"], initial=0.0)),
         pose_error=plan.vision_error,
         series=series,

@@ -156,3 +156,14 @@ def test_vision_initialised_insertion_of_a_lock(capsys):
     assert result["success"] and result["geometry_source"].startswith("parametric")
     assert result["true_depth_mm"] > 20.0 - 1.5
     assert result["max_strain_px"] > 3.0  # it touched the keyway on the way in
+
+
+def test_ground_truth_judges_a_wrong_hole_as_a_failure(capsys):
+    """00346's plate has a twin hole; this seed's estimate picks it and the ESC inserts there:
+    the controller reports success, ground truth does not."""
+    assert main(["--object", "00346", "--seed", "1641098860", "--max-time-s", "60", "--json"]) == 1
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert result["controller_success"] and not result["success"]
+    assert result["true_lateral_mm"] > 5.0 and result["pose_error"]["te_mm"] > 5.0
+    assert "off the hole's axis" in captured.err
