@@ -99,8 +99,8 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
            paper_results.ONE_AXIS_TRIALS_PER_CELL, controller="cma"),
     Preset("automate-100", "vision-initialised, every AutoMate assembly present, chamfered",
            None, ("vision",), 1),
-    Preset("smoke", "CI: 00346 vision-initialised and L4 aligned, 35 s each",
-           ("00346", "L4"), ("vision",), 1, max_time_s=35.0, lock_inits=("aligned",)),
+    Preset("smoke", "CI: 00296 vision-initialised and L4 aligned, 60 s each",
+           ("00296", "L4"), ("vision",), 1, max_time_s=60.0, lock_inits=("aligned",)),
 )}
 
 

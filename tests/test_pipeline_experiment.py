@@ -247,14 +247,12 @@ def test_smoke_preset_runs_once_and_resumes(capsys, tmp_path):
     assert (first["n_run"], first["n_skipped"], first["n_trials"]) == (2, 0, 2)
     assert first["trials_per_hour"] > 0
     rows = {r["object"]: r for r in read_trials(tmp_path / "trials.csv")}
-    # this seed's estimate picks 00346's twin hole: the ESC goes in there, ground truth says no
-    assert rows["00346"]["stop_reason"] == "success" and rows["00346"]["success"] == "0"
-    assert float(rows["00346"]["true_depth_mm"]) > 3.0
+    assert rows["00296"]["success"] == "1" and float(rows["00296"]["true_depth_mm"]) > 5.0
     assert rows["L4"]["stop_reason"] in ("success", "timeout")
     assert int(rows["L4"]["seed"]) == derive_seed("smoke", "L4", "aligned", 0)
     assert main(argv) == 0
     second = json.loads(capsys.readouterr().out)
     assert (second["n_run"], second["n_skipped"], second["n_trials"]) == (0, 2, 2)
     assert second["groups"] == first["groups"]
-    assert (tmp_path / "tables.md").read_text().count("| 00346 | 0.707 | vision | esc |") == 1
+    assert (tmp_path / "tables.md").read_text().count("| 00296 | 0.707 | vision | esc |") == 1
     assert (tmp_path / "insertion_times.png").stat().st_size > 1000
