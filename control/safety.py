@@ -213,14 +213,6 @@ class GuardedArm:
         self._task_frame = task_frame
         self._theta_measured: NDArray | None = None
 
-    @property
-    def envelope(self) -> SafetyEnvelope:
-        return self._envelope
-
-    @property
-    def task_frame(self) -> TaskFrame:
-        return self._task_frame
-
     def measure(self) -> NDArray:
         """Read the measured TCP; returns the tip's theta (6,), NaN where the pose is bad."""
         pose = np.asarray(self._arm.tcp_pose(), dtype=float)
