@@ -34,7 +34,7 @@ from models.catalogue import (
     load_mesh_m,
     opening_frame,
 )
-from models.symmetry import detect_symmetry
+from models.symmetry import detect_symmetry, detect_twins
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +122,7 @@ def object_from_meshes(
         depth_m=float(depth_m),
         geometry_source=geometry_source,
         chamfer_mm=chamfer_mm,
-        symmetry=rotational_symmetry(target_pts, axis_xy),
+        symmetry=target_symmetry(target_pts, axis_xy),
         kind=kind,
         grasp=grasp_near_top(held_pts, axis_xy),
         inverse=inverse,
@@ -155,12 +155,14 @@ def mouth_z(held_pts: NDArray, target_pts: NDArray, axis_xy: NDArray) -> float:
 SYMMETRY_TOLERANCE_M = 0.5e-3  # 95th percentile of the rotated surface's distance to itself
 
 
-def rotational_symmetry(target_pts: NDArray, axis_xy: NDArray) -> Symmetry:
-    """The target's symmetry about the vertical axis through ``axis_xy``."""
+def target_symmetry(target_pts: NDArray, axis_xy: NDArray) -> Symmetry:
+    """The target's symmetry about the vertical axis through ``axis_xy``, and its twins."""
     T_axis = opening_frame([axis_xy[0], axis_xy[1], 0.0])
-    return detect_symmetry(
+    about_axis = detect_symmetry(
         target_pts, T_axis, SYMMETRY_TOLERANCE_M, orders=(6, 4, 3, 2), percentile=95.0
     )
+    twins = detect_twins(target_pts, T_axis, SYMMETRY_TOLERANCE_M, percentile=95.0)
+    return Symmetry(about_axis.order, twins)
 
 
 def vertical_crossings(mesh: trimesh.Trimesh, xy: NDArray) -> NDArray:

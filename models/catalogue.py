@@ -50,16 +50,30 @@ GEL_HALF_SIZE_M = (0.009, 0.0075)  # GelSight Mini gel patch half extents (pad x
 
 @dataclass(frozen=True)
 class Symmetry:
-    """Rotational symmetry of the target about the opening's z axis, for pose metrics.
+    """The target's symmetries, for pose metrics and for judging an insertion.
 
-    ``order``: 1 = none, n >= 2 = n-fold, 0 = continuous (any angle).
+    ``order``: rotational symmetry about the opening's z axis; 1 = none, n >= 2 = n-fold,
+    0 = continuous (any angle).
+    ``twins``: rigid motions (4x4, target frame) that map the target onto itself and its
+    opening onto another, identical one, such as the half turn of a plate with two identical
+    holes. No sensor can tell such openings apart, and a part in any of them makes the same
+    assembly: an estimate of the twin pose is a right estimate, an insertion there a success.
     """
 
     order: int = 1
+    twins: tuple[NDArray, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         if self.order < 0:
             raise ValueError(f"Symmetry.order must be >= 0 (0 = continuous), got {self.order}")
+        for T in self.twins:
+            if np.shape(T) != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError("Symmetry.twins must be finite 4x4 transforms")
+
+    def openings(self, T_target_opening: NDArray) -> list[NDArray]:
+        """The opening and its twins, target frame: ``T_target_opening`` first."""
+        T = np.asarray(T_target_opening, dtype=float)
+        return [T, *(np.asarray(S) @ T for S in self.twins)]
 
 
 @dataclass(frozen=True)

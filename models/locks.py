@@ -45,8 +45,13 @@ FACE_Z = 30.0 * MM  # the lock's front face (keyway mouth) above its base
 DEFAULT_CHAMFER_MM = 0.3  # small bevels on key tips and keyway mouths, as on real locks
 CLEARANCE = 0.15 * MM  # key to keyway, per side
 SHANK = 3.0 * MM  # blade length between the face and the head
-PIN_STIFFNESS_N_PER_M = 100.0  # tumbler springs: ~0.15 N preload, 0.1 N per mm
-PIN_PRELOAD_N = 0.15
+# Light pin springs (0.02 N preload, 0.02 N per mm), calibrated: the ESC pushes with little
+# more than the strain deadband's force (~0.5 N on the 5 N/mm gel, GraspCompliance), and the
+# paper's ESC did insert real keys, so their pins resisted less than that, all five at once
+# (L1's last 4 mm lift every pin over a ridge). With 0.15 N and 0.1 N/mm, or 0.05 N and
+# 0.03 N/mm, the ESC stalled L1 aligned at 16-20 mm of 24 in 600-900 s; with these it inserts.
+PIN_STIFFNESS_N_PER_M = 20.0
+PIN_PRELOAD_N = 0.02
 X, Y = np.eye(3)[0], np.eye(3)[1]
 
 
@@ -277,8 +282,9 @@ def _l2_dimpled(c: float) -> dict:
     dimple_depth = [0.35 * MM, 0.6 * MM, 0.45 * MM]  # per pin, tip first
     x_rest = 0.4 * MM
     pins = []
+    nose = 0.5 * MM  # the blade tapers to this half thickness at the tip, so the pins ride up
     for s in (1.0, -1.0):
-        profile = [(z_tip, t)]
+        profile = [(z_tip, nose), (z_tip + 1.5 * MM, t)]
         for z_pin, dd in zip(reversed(pin_z), reversed(dimple_depth), strict=True):
             profile += [
                 (z_pin - 0.8 * MM - dd, t),

@@ -86,10 +86,12 @@ class ContactConfig:
 class GraspCompliance:
     """The gel grasp as springs at the pad centre, in the pad frame (z = pad normal).
 
-    Tangential 3 N/mm: the 15 px strain abort (0.5 mm of slip in the gel at 0.0634 mm/px,
-    shifted corners counted twice) then means about 1.5 N, a few newtons near the abort. Twist
-    follows from it over a GelSight Mini patch (a x b = 14 x 18 mm): k_t (a^2 + b^2) / 12 ~
-    0.1 N m/rad. Tilt compresses the gel instead (E ~ 0.3 MPa, 3 mm thick, two pads, a head
+    Tangential 5 N/mm, the shear stiffness G A / t of the gel under the head (E ~ 0.3 MPa so
+    G ~ 0.1 MPa, a 10 x 15 mm contact, 3 mm thick): the 15 px strain abort (0.48 mm of slip at
+    0.0634 mm/px, shifted corners counted twice) then means 2.4 N and the 3 px deadband 0.5 N.
+    (At 3 N/mm the deadband held the ESC's push below 0.3 N, too little for any lock's pins.)
+    Twist follows from it over a GelSight Mini patch (a x b = 14 x 18 mm): k_t (a^2 + b^2) / 12
+    ~ 0.2 N m/rad. Tilt compresses the gel instead (E ~ 0.3 MPa, 3 mm thick, two pads, a head
     face a little smaller than the patch): 2 E I / t ~ 0.5 N m/rad. Such a grasp lets a part
     tilt a few degrees under a rim contact, which is what wiggling exploits (and why
     ``rotation_locked`` exists for checking the geometry alone).
@@ -102,10 +104,10 @@ class GraspCompliance:
     above the 1 Hz dither, and the damping keeps them at a damping ratio of ~0.1-0.7.
     """
 
-    tangential_stiffness_n_m: float = 3000.0  # slip in the pad plane (x, y)
+    tangential_stiffness_n_m: float = 5000.0  # slip in the pad plane (x, y)
     normal_stiffness_n_m: float = 10000.0  # pressing into the gel (z)
     tilt_stiffness_nm_rad: float = 0.5  # rotation about the in-plane axes (x, y)
-    twist_stiffness_nm_rad: float = 0.1  # rotation about the pad normal (z)
+    twist_stiffness_nm_rad: float = 0.2  # rotation about the pad normal (z)
     translational_damping_n_s_m: float = 15.0
     rotational_damping_nm_s_rad: float = 2e-3
     translational_armature_kg: float = 0.05
@@ -347,6 +349,11 @@ def build_scene(
     for i, piece in enumerate(pieces.target):
         _add_mesh_geom(spec, target, f"target_{i}", piece, np.eye(4), PIECE_RGBA, contact)
     _add_spring_pins(target, obj.spring_pins, contact)
+    for i in range(len(obj.spring_pins)):
+        # a pin rides its slide joint: contacts with its own chamber only cost narrow phase
+        # (MuJoCo filters parent-child pairs only when the parent moves)
+        exclude = spec.add_exclude()
+        exclude.bodyname1, exclude.bodyname2 = TARGET_BODY, f"pin_{i}"
 
     tool = spec.worldbody.add_body()
     tool.name = TOOL_BODY

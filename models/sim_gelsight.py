@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from models.world import SimWorld
 from tactile.sensor import DeviceNotConnectedError, SensorTimeout, TactileFrame, TactileSensor
-from tactile.synthetic import GEL_SHAPE, make_gel_texture, render_gel_frame
+from tactile.synthetic import GEL_SHAPE, make_gel_texture, make_noise_field, render_gel_frame
 
 GELSIGHT_MINI_MM_PER_PX = 0.0634  # at 320 x 240
 
@@ -100,6 +100,7 @@ class SimGelSight(TactileSensor):
         self.config = config or SimGelSightConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._texture = make_gel_texture(self.config.seed)
+        self._noise_field = make_noise_field(self._rng, self._texture.shape)
         self._connected = False
         self._next_capture_s = world.time_s
         self._drift_phase = self._rng.uniform(0.0, 2 * np.pi, 2)
@@ -158,4 +159,5 @@ class SimGelSight(TactileSensor):
             jpeg_quality=c.jpeg_quality,
             rng=self._rng,
             fast=True,  # strain is read in whole pixels: the bilinear warp is ample and 20x faster
+            noise_field=self._noise_field,
         )

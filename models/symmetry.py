@@ -1,7 +1,8 @@
-"""Rotational symmetry of a part about its opening's axis, measured on surface samples.
+"""Symmetries of a part, measured on surface samples: rotations about its opening's axis, and
+twins (rotations about a parallel axis that carry the opening onto an identical one).
 
 One measurement for the catalogue (which records each target's symmetry) and the pose
-metrics (which must not count a symmetric part's roll as an error).
+metrics (which must not count a symmetric part's roll, or its twin hole, as an error).
 """
 
 from __future__ import annotations
@@ -17,6 +18,13 @@ def rot_z(angle_rad: float) -> NDArray:
     """Rotation matrix (3, 3) about z."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _maps_onto_itself(
+    tree: cKDTree, moved: NDArray, tolerance_m: float, percentile: float
+) -> bool:
+    distances, _ = tree.query(moved)
+    return float(np.percentile(distances, percentile)) <= tolerance_m
 
 
 def detect_symmetry(
@@ -38,8 +46,7 @@ def detect_symmetry(
     tree = cKDTree(points_open)
 
     def maps_onto_itself(angle_rad: float) -> bool:
-        distances, _ = tree.query(points_open @ rot_z(angle_rad).T)
-        return float(np.percentile(distances, percentile)) <= tolerance_m
+        return _maps_onto_itself(tree, points_open @ rot_z(angle_rad).T, tolerance_m, percentile)
 
     if all(maps_onto_itself(np.radians(a)) for a in (17.0, 33.0, 71.0, 137.0)):
         return Symmetry(0)
@@ -47,3 +54,37 @@ def detect_symmetry(
         if maps_onto_itself(2.0 * np.pi / order):
             return Symmetry(order)
     return Symmetry(1)
+
+
+def detect_twins(
+    points_obj: NDArray,
+    T_obj_opening: NDArray,
+    tolerance_m: float,
+    orders: tuple[int, ...] = (2, 3, 4, 6),
+    percentile: float = 99.0,
+    min_shift_m: float = 2e-3,
+) -> tuple[NDArray, ...]:
+    """Rigid motions (4x4, object frame) that map the sampled surface onto itself and move the
+    opening by more than ``min_shift_m``: rotations by 2 pi k / n about the axis parallel to the
+    opening's z through the centre of the surface's footprint (a plate with two identical
+    holes turns a half turn about its middle). The same test as :func:`detect_symmetry`."""
+    points_obj = np.asarray(points_obj, dtype=float)
+    T_obj_opening = np.asarray(T_obj_opening, dtype=float)
+    R_axis = T_obj_opening[:3, :3]
+    points_axis = points_obj @ R_axis  # coordinates along the opening's x, y, z
+    centre = R_axis @ np.append(0.5 * (points_axis[:, :2].min(0) + points_axis[:, :2].max(0)), 0)
+    tree = cKDTree(points_obj)
+    twins: list[NDArray] = []
+    for order in orders:
+        for k in range(1, order):
+            T = np.eye(4)
+            T[:3, :3] = R_axis @ rot_z(2.0 * np.pi * k / order) @ R_axis.T
+            T[:3, 3] = centre - T[:3, :3] @ centre
+            shift_m = np.linalg.norm(T[:3, :3] @ T_obj_opening[:3, 3] + T[:3, 3]
+                                     - T_obj_opening[:3, 3])  # fmt: skip
+            known = any(np.allclose(T, S, atol=1e-9) for S in twins)
+            if shift_m > min_shift_m and not known and _maps_onto_itself(
+                tree, points_obj @ T[:3, :3].T + T[:3, 3], tolerance_m, percentile
+            ):
+                twins.append(T)
+    return tuple(twins)

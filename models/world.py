@@ -63,7 +63,7 @@ class GroundTruth:
 
     t_s: float
     T_world_tip: NDArray  # the held object's actual tip frame (the TCP with a rigid grasp)
-    T_opening_tip: NDArray  # the same, in the target's opening frame
+    T_opening_tip: NDArray  # the same, in the frame of the nearest opening (or twin opening)
     insertion_depth_m: float  # how far the tip is below the opening's mouth (-z_opening)
     lateral_error_m: float  # tip distance from the insertion axis
     contact_force_n: float  # total normal force between the held part and the world
@@ -133,6 +133,9 @@ class SimWorld:
         self.obj = obj
         self.T_world_target = np.eye(4) if T_world_target is None else np.array(T_world_target)
         self.T_world_opening = self.T_world_target @ np.asarray(obj.T_target_opening, dtype=float)
+        self._T_opening_world = [  # the opening and its twins, for judging
+            invert(self.T_world_target @ T) for T in obj.symmetry.openings(obj.T_target_opening)
+        ]
         if T_world_tcp is None:
             T_world_tcp = self.T_world_opening.copy()
             T_world_tcp[:3, 3] += 0.02 * T_world_tcp[:3, 2]
@@ -281,7 +284,10 @@ class SimWorld:
             self.data.xmat[self._held_body].reshape(3, 3), self.data.xpos[self._held_body]
         )
         T_world_tip = T_world_held @ self._T_pad_tcp
-        T_opening_tip = invert(self.T_world_opening) @ T_world_tip
+        T_opening_tip = min(  # in the nearest of the opening and its twins
+            (T @ T_world_tip for T in self._T_opening_world),
+            key=lambda T: float(np.hypot(*T[:2, 3])),
+        )
         force_n, penetration_m = self._held_contacts()
         return GroundTruth(
             t_s=self.time_s,

@@ -4,7 +4,9 @@ All functions are pure (arrays in, numbers out). Poses are 4x4 homogeneous trans
 ``T_cam_obj`` (object in camera). Errors are measured on the target's OPENING frame
 (``T_cam_obj @ T_obj_opening``): its origin is the point the start pose depends on, and the
 target's rotational symmetry (``Symmetry(order)``) is about the opening's z axis through that
-origin, so a symmetric ambiguity changes the rotation but never the translation error.
+origin, so a symmetric ambiguity changes the rotation but never the translation error. A
+target with twin openings (``Symmetry.twins``: a plate with two identical holes) is measured
+against the true opening nearest the estimate's: the twin pose is the same pose.
 
 Euler convention (one for the whole project's pose tables): the error rotation
 ``R_err = R_gt^T R_est`` in the opening frame is decomposed as intrinsic Z-Y-X,
@@ -79,7 +81,10 @@ def pose_error(
         if np.shape(T) != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"{name} must be a finite 4x4 transform")
     T_est = np.asarray(T_cam_obj_est) @ T_obj_opening
-    T_gt = np.asarray(T_cam_obj_gt) @ T_obj_opening
+    T_gt = min(
+        (np.asarray(T_cam_obj_gt) @ T for T in symmetry.openings(T_obj_opening)),
+        key=lambda T: float(np.linalg.norm(T[:3, 3] - T_est[:3, 3])),
+    )
     R_err = symmetric_rotation_error(T_gt[:3, :3].T @ T_est[:3, :3], symmetry)
     roll, yaw, pitch = Rotation.from_matrix(R_err).as_euler("ZYX", degrees=True)
     trans = T_est[:3, 3] - T_gt[:3, 3]
@@ -111,7 +116,7 @@ def adds_m(T_est: NDArray, T_gt: NDArray, points_obj: NDArray) -> float:
 
 def add_or_adds_m(T_est: NDArray, T_gt: NDArray, points_obj: NDArray, symmetry: Symmetry) -> float:
     """ADD for parts without symmetry, ADD-S for symmetric ones (BOP's ADD(-S))."""
-    if symmetry.order == 1:
+    if symmetry.order == 1 and not symmetry.twins:
         return add_m(T_est, T_gt, points_obj)
     return adds_m(T_est, T_gt, points_obj)
 

@@ -132,8 +132,9 @@ def target_symmetry(obj: InsertionObject) -> Symmetry:
         return obj.symmetry
     from models.viewing_scene import visible_surface_points
 
-    return detect_symmetry(visible_surface_points(obj), obj.T_target_opening,
+    seen = detect_symmetry(visible_surface_points(obj), obj.T_target_opening,
                            SYMMETRY_TOLERANCE_M, percentile=SYMMETRY_PERCENTILE)
+    return Symmetry(seen.order, obj.symmetry.twins)
 
 
 def surface_points(mesh: trimesh.Trimesh, count: int, seed: int) -> NDArray:

@@ -46,7 +46,7 @@ STANDOFF_STEP_M = 0.00025  # ... found by backing off along the axis in these st
 MAX_STANDOFF_M = 0.015  # ... up to this far
 PENETRATION_TOLERANCE_M = 1e-5
 JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth ...
-JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on this hole's axis (00346 has a twin hole)
+JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on a hole's axis (this hole or a twin: 00346)
 
 
 class PerceptionFailed(RuntimeError):

@@ -101,19 +101,10 @@ def warp_texture(
     1/32 px coordinate quantisation: for the simulated sensor, whose strain is read in whole
     pixels, not for ground-truth accuracy tests.
     """
-    H = np.asarray(H, dtype=np.float64)
-    if H.shape != (3, 3) or not np.all(np.isfinite(H)):
-        raise ValueError(f"H must be a finite (3, 3) homography, got shape {H.shape}")
-    texture = np.asarray(texture)
-    if texture.ndim != 2:
-        raise ValueError(f"texture must be a 2-D grey image, got shape {texture.shape}")
+    texture, H = _checked_warp_inputs(texture, H)
     rows, cols = texture.shape
     if fast:
-        warped = cv2.warpPerspective(
-            texture.astype(np.float32), H, (cols, rows),
-            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
-        )  # fmt: skip
-        return warped.astype(np.float64)
+        return _warp_bilinear(texture, H).astype(np.float64)
     if spline is None:
         spline = spline_coefficients(texture)
     elif spline.shape != texture.shape:
@@ -129,6 +120,47 @@ def warp_texture(
     )
 
 
+def _checked_warp_inputs(texture: NDArray, H: NDArray) -> tuple[NDArray, NDArray]:
+    H = np.asarray(H, dtype=np.float64)
+    if H.shape != (3, 3) or not np.all(np.isfinite(H)):
+        raise ValueError(f"H must be a finite (3, 3) homography, got shape {H.shape}")
+    texture = np.asarray(texture)
+    if texture.ndim != 2:
+        raise ValueError(f"texture must be a 2-D grey image, got shape {texture.shape}")
+    return texture, H
+
+
+def _warp_bilinear(texture: NDArray, H: NDArray) -> NDArray[np.float32]:
+    rows, cols = texture.shape
+    return cv2.warpPerspective(
+        texture.astype(np.float32, copy=False), H, (cols, rows),
+        flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+    )  # fmt: skip
+
+
+def make_noise_field(
+    rng: np.random.Generator, shape: tuple[int, int] = GEL_SHAPE, pad_px: int = 64
+) -> NDArray[np.float32]:
+    """A standard-normal field ``pad_px`` larger than ``shape`` each way, for
+    :func:`render_gel_frame`'s ``noise_field``: a fresh 320 x 240 normal draw costs more than
+    the rest of a fast frame, a window of this field at a random offset almost nothing."""
+    if pad_px < 1:
+        raise ValueError(f"pad_px must be >= 1, got {pad_px}")
+    return rng.standard_normal((shape[0] + pad_px, shape[1] + pad_px), dtype=np.float32)
+
+
+def _frame_noise(
+    shape: tuple[int, int], rng: np.random.Generator, field: NDArray | None
+) -> NDArray:
+    if field is None:
+        return rng.normal(0.0, 1.0, shape)
+    spare = np.array(field.shape) - np.array(shape)
+    if field.ndim != 2 or np.any(spare < 0):
+        raise ValueError(f"noise_field {field.shape} must be a 2-D field at least {shape}")
+    dy, dx = (int(v) for v in rng.integers(0, spare + 1))
+    return field[dy : dy + shape[0], dx : dx + shape[1]]
+
+
 def render_gel_frame(
     texture: NDArray,
     H: NDArray,
@@ -140,6 +172,7 @@ def render_gel_frame(
     rng: np.random.Generator | None = None,
     spline: NDArray | None = None,
     fast: bool = False,
+    noise_field: NDArray | None = None,
 ) -> NDArray[np.uint8]:
     """The texture as the sensor sees it after the gel moved by ``H`` (template -> frame px).
 
@@ -147,15 +180,19 @@ def render_gel_frame(
     ``noise_sigma`` grey levels, rounded to uint8 and, unless ``jpeg_quality`` is None, passed
     through a JPEG encode/decode at that quality. ``rng`` is required when there is noise.
     ``spline``: the texture's :func:`spline_coefficients`, to skip refiltering it; ``fast``:
-    see :func:`warp_texture`.
+    see :func:`warp_texture` (it also keeps the frame in float32); ``noise_field``: a
+    :func:`make_noise_field` to take the noise from.
     """
     if noise_sigma > 0 and rng is None:
         raise ValueError("rng is required when noise_sigma > 0")
-    values = warp_texture(texture, H, spline=spline, fast=fast)
+    if fast:
+        values = _warp_bilinear(*_checked_warp_inputs(texture, H))
+    else:
+        values = warp_texture(texture, H, spline=spline)
     values = gain * values + bias
     if noise_sigma > 0:
         assert rng is not None
-        values = values + rng.normal(0.0, noise_sigma, values.shape)
+        values += noise_sigma * _frame_noise(values.shape, rng, noise_field)
     frame = np.clip(np.rint(values), 0, 255).astype(np.uint8)
     if jpeg_quality is not None:
         ok, encoded = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import mujoco
@@ -12,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from control.frames import matrix_to_ur_pose
 from models.automate import grasp_frame
-from models.catalogue import InsertionObject
+from models.catalogue import InsertionObject, Symmetry
 from models.scene import ContactConfig, GraspCompliance
 from models.sim_arm import SimArm
 from models.sim_gelsight import SimGelSight, SimGelSightConfig, gel_homography
@@ -263,3 +264,19 @@ def test_tilted_and_turned_target_still_takes_the_peg() -> None:
     truth = world.ground_truth()
     assert truth.insertion_depth_m == pytest.approx(DEPTH_M, abs=5e-4)
     assert truth.lateral_error_m < 3e-4  # gravity now pulls sideways on the gel
+
+
+def test_ground_truth_measures_from_the_nearest_twin_opening() -> None:
+    """A target declared with a twin opening 12 mm along x: ground truth measures the tip
+    from whichever of the two it is nearer (judging accepts either), never from between."""
+    obj, pieces = peg_in_hole()
+    twin = np.eye(4)
+    twin[0, 3] = 0.012
+    world = SimWorld(replace(obj, symmetry=Symmetry(1, (twin,))), pieces)
+    arm = SimArm(world)
+    arm.connect()
+    for lateral_m, expected_m in ((0.0, 0.0), (0.012, 0.0), (0.005, 0.005), (0.008, 0.004)):
+        arm.move_to(matrix_to_ur_pose(_above_opening(world, lateral_m, 0.01)), 0.05)
+        truth = world.ground_truth()
+        assert truth.lateral_error_m == pytest.approx(expected_m, abs=2e-4), lateral_m
+        assert truth.insertion_depth_m == pytest.approx(-0.01, abs=5e-4)

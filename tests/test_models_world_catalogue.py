@@ -36,7 +36,7 @@ from models.world import SimWorld
 OFFSET_M = 0.002
 DEPTH_TOLERANCE_M = 5e-4  # the paper's success criterion
 # the tool goes this far past full depth, against the pins' springs and gravity: the grasp
-# (gel and finger in series, about 1 N/mm) gives way under the pins' push
+# (gel and finger in series, about 1.2 N/mm) gives way under the pins' push
 OVERTRAVEL_M = 1.5e-3
 ALL_DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))  # unit offsets along the opening's x, y
 # L1's face rises away from its 2.3 mm keyway on both sides and below it, L4's around its
@@ -73,13 +73,16 @@ def _check_inserts_aligned(obj: InsertionObject) -> None:
     world = _pushed(obj, (0.0, 0.0), GraspCompliance(), OVERTRAVEL_M)
     truth = world.ground_truth()
     # full depth at least; parts without a floor follow the tool's overtravel, and a heavy one
-    # (00296: 79 g) hangs 0.26 mm lower on the 3 N/mm gel
+    # (00296: 79 g) hangs lower on the gel and the finger
     assert obj.depth_m - DEPTH_TOLERANCE_M < truth.insertion_depth_m
     assert truth.insertion_depth_m < obj.depth_m + OVERTRAVEL_M + DEPTH_TOLERANCE_M
     assert truth.max_penetration_m < 1e-4
+    overtravel_m = max(truth.insertion_depth_m - obj.depth_m, 0.0)
     for i, pin in enumerate(obj.spring_pins):  # the key's bitting lifts every pin
         lift_m = float(world.data.joint(f"pin_{i}").qpos[0])
-        assert lift_m == pytest.approx(pin.lift_assembled_m, abs=0.35e-3), f"pin {i}"
+        # an axial pin (L3's, pushed along -z by the tube's end) also takes the overtravel
+        expected_m = pin.lift_assembled_m - overtravel_m * pin.axis[2]
+        assert lift_m == pytest.approx(expected_m, abs=0.35e-3), f"pin {i}"
 
 
 def _check_blocked_off_axis(obj: InsertionObject, directions: tuple[tuple[int, int], ...]) -> None:
@@ -87,7 +90,7 @@ def _check_blocked_off_axis(obj: InsertionObject, directions: tuple[tuple[int, i
         offset_m = (OFFSET_M * direction[0], OFFSET_M * direction[1])
         truth = _pushed(obj, offset_m, GraspCompliance.rotation_locked()).ground_truth()
         assert truth.insertion_depth_m < 0.25 * obj.depth_m, f"slid in from {offset_m}"
-        assert truth.contact_force_n > 3.0  # pressed on the rim through the ~1 N/mm grasp
+        assert truth.contact_force_n > 3.0  # pressed on the rim through the ~1.2 N/mm grasp
 
 
 @pytest.fixture(scope="module", params=[*PAPER_IDS, *LOCK_IDS])

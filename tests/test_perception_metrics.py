@@ -8,7 +8,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from models.catalogue import Symmetry
-from models.symmetry import detect_symmetry
+from models.symmetry import detect_symmetry, detect_twins
 from perception.metrics import (
     add_m,
     add_or_adds_m,
@@ -118,6 +118,36 @@ def test_detect_symmetry_of_primitives():
     assert detect_symmetry(oblong, off_axis, 1.5e-3).order == 1
     notched = square[~((square[:, 0] > 0.006) & (np.abs(square[:, 1]) < 0.002))]  # a keyway
     assert detect_symmetry(notched, np.eye(4), 1.5e-3).order == 1
+
+
+def _plate_with_two_holes(notched: bool) -> np.ndarray:
+    """Surface samples of a 60 x 20 x 4 mm plate, holes of 4 mm radius at x = 0 and -12 mm."""
+    points, _ = trimesh.sample.sample_surface(trimesh.creation.box((0.06, 0.02, 0.004)), 20000,
+                                              seed=0)
+    points[:, 0] -= 0.006  # the plate's middle at x = -6 mm
+    keep = np.ones(len(points), bool)
+    for x in (0.0, -0.012):
+        keep &= np.hypot(points[:, 0] - x, points[:, 1]) > 0.004
+    if notched:  # a notch at one end breaks the half turn
+        keep &= ~((points[:, 0] > 0.018) & (np.abs(points[:, 1]) < 0.004))
+    return points[keep]
+
+
+def test_twin_holes_are_found_and_measured_as_the_same_pose():
+    T_obj_opening = np.eye(4)
+    T_obj_opening[2, 3] = 0.002  # the hole at x = 0
+    (twin,) = detect_twins(_plate_with_two_holes(False), T_obj_opening, 1.5e-3)
+    np.testing.assert_allclose(Symmetry(1, (twin,)).openings(T_obj_opening)[1][:3, 3],
+                               [-0.012, 0.0, 0.002], atol=2e-4)
+    assert detect_twins(_plate_with_two_holes(True), T_obj_opening, 1.5e-3) == ()
+    gt = pose((0.3, -0.2, 0.1))
+    at_twin = gt @ twin  # the camera sees the plate turned: its hole is where the twin was
+    plain = pose_error(at_twin, gt, T_obj_opening, Symmetry(1))
+    assert plain.te_m == pytest.approx(0.012, abs=2e-4) and plain.re_deg > 170.0
+    twinned = pose_error(at_twin, gt, T_obj_opening, Symmetry(1, (twin,)))
+    assert twinned.te_m < 1e-4 and twinned.re_deg < 0.1
+    with pytest.raises(ValueError, match="twins"):
+        Symmetry(1, (np.eye(3),))
 
 
 def test_summaries_and_bad_input():

@@ -158,12 +158,11 @@ def test_vision_initialised_insertion_of_a_lock(capsys):
     assert result["max_strain_px"] > 3.0  # it touched the keyway on the way in
 
 
-def test_ground_truth_judges_a_wrong_hole_as_a_failure(capsys):
-    """00346's plate has a twin hole; this seed's estimate picks it and the ESC inserts there:
-    the controller reports success, ground truth does not."""
-    assert main(["--object", "00346", "--seed", "1641098860", "--max-time-s", "60", "--json"]) == 1
-    captured = capsys.readouterr()
-    result = json.loads(captured.out)
-    assert result["controller_success"] and not result["success"]
-    assert result["true_lateral_mm"] > 5.0 and result["pose_error"]["te_mm"] > 5.0
-    assert "off the hole's axis" in captured.err
+def test_a_twin_hole_is_the_same_assembly(capsys):
+    """00346's plate maps onto itself under a half turn about its middle, which carries the
+    hole onto its twin 11.9 mm away: this seed's estimate picks the twin and the ESC inserts
+    there. That is the same assembly, judged a success, and the estimate a right one."""
+    assert main(["--object", "00346", "--seed", "1641098860", "--max-time-s", "60", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["controller_success"] and result["success"]
+    assert result["true_lateral_mm"] < 1.0 and result["pose_error"]["te_mm"] < 2.5

@@ -8,6 +8,7 @@ import pytest
 from tactile.synthetic import (
     head_mask,
     make_gel_texture,
+    make_noise_field,
     press_and_wiggle_sequence,
     render_gel_frame,
     spline_coefficients,
@@ -80,6 +81,28 @@ def test_render_applies_gain_bias_noise_and_jpeg() -> None:
         render_gel_frame(texture, np.eye(3))
     with pytest.raises(ValueError, match=r"\(3, 3\)"):
         render_gel_frame(texture, np.eye(2), noise_sigma=0)
+
+
+def test_noise_field_gives_fresh_noise_of_the_right_size_each_frame() -> None:
+    """The simulated sensor's cheap noise: windows of one field at random offsets."""
+    texture = make_gel_texture(5)
+    field = make_noise_field(np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    frames = [
+        render_gel_frame(
+            texture, np.eye(3), noise_sigma=2.0, jpeg_quality=None, rng=rng, fast=True,
+            noise_field=field,
+        ).astype(float)
+        for _ in range(3)
+    ]  # fmt: skip
+    residuals = [frame - np.rint(texture) for frame in frames]
+    for residual in residuals:
+        assert 1.7 < residual.std() < 2.3
+    assert abs(np.corrcoef(residuals[0].ravel(), residuals[1].ravel())[0, 1]) < 0.1
+    with pytest.raises(ValueError, match="noise_field"):
+        render_gel_frame(
+            texture, np.eye(3), rng=rng, fast=True, noise_field=np.zeros((100, 100))
+        )
 
 
 def test_sequence_ground_truth() -> None:
