@@ -8,8 +8,8 @@ user cache dir keyed by mesh hash and CoACD parameters; the chamfer is then cut 
 (models.chamfer) and that result cached as well, keyed by the chamfer too.
 
 ``check_clearance`` judges pieces with numpy alone: the assembled held part must not penetrate
-the target beyond a tolerance, the held part shifted sideways at the mouth must, and the axis
-line through the bore must be free.
+the target, nor a lock's pins lifted as its bitting holds them, beyond a tolerance; the held
+part shifted sideways at the mouth must; and the axis line through the bore must be free.
 """
 
 from __future__ import annotations
@@ -273,7 +273,7 @@ def check_clearance(
     x, y, z = T[:3, 0], T[:3, 1], T[:3, 2]
     held = [_Convex(p) for p in geometry.held]
     target = [_Convex(p) for p in geometry.target]
-    assembled = _penetration(held, target, np.eye(4))
+    assembled = _penetration(held, [*target, *_assembled_pins(obj)], np.eye(4))
     lifts = np.linspace(obj.depth_m, 0.0, path_steps)
     offset = min(
         max(_penetration(held, target, _translation(z * lift + d * offset_m)) for lift in lifts)
@@ -297,6 +297,20 @@ def check_clearance(
         inside |= piece.depth(line) > 0
     blocked = float(inside.mean() * (s[-1] - s[0]))
     return ClearanceReport(assembled, offset, blocked, tolerance_m)
+
+
+def _assembled_pins(obj: InsertionObject) -> list[_Convex]:
+    """Each spring pin's capsule, lifted by ``lift_assembled_m`` as the inserted key holds it."""
+    pins = []
+    for pin in obj.spring_pins:
+        axis = np.asarray(pin.axis, dtype=float)
+        capsule = trimesh.creation.capsule(
+            height=pin.length_m - 2 * pin.radius_m, radius=pin.radius_m, count=[12, 12]
+        )  # along z, centred on the origin
+        T = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis)
+        T[:3, 3] = np.asarray(pin.tip_m) + (pin.lift_assembled_m + 0.5 * pin.length_m) * axis
+        pins.append(_Convex(capsule.apply_transform(T)))
+    return pins
 
 
 class _Convex:

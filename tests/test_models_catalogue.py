@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -226,3 +227,15 @@ def test_every_automate_id_loads_with_a_plausible_depth():
         obj = get_object(object_id, assets_dir=SHARED)
         assert obj.grasp is not None
         assert abs(obj.depth_m - published[f"asset_{object_id}"]) < 4e-3, object_id
+
+
+def test_clearance_check_sees_a_pin_the_key_would_cut():
+    """A pin that the inserted key holds 0.5 mm too low overlaps the key's bitting."""
+    obj = get_object("L1")
+    geometry = collision.collision_geometry(obj)
+    pins = list(obj.spring_pins)
+    i = int(np.argmax([pin.lift_assembled_m for pin in pins]))  # one held well up
+    pins[i] = replace(pins[i], lift_assembled_m=pins[i].lift_assembled_m - 0.5e-3)
+    report = collision.check_clearance(replace(obj, spring_pins=tuple(pins)), geometry)
+    assert not report.ok and report.assembled_penetration_m > 0.4e-3
+    assert collision.check_clearance(obj, geometry).assembled_penetration_m < 1e-4
