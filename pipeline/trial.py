@@ -129,7 +129,7 @@ class TrialResult:
     wall_time_s: float
     final_depth_mm: float  # past the (estimated) mouth along the axis, from the measured TCP
     true_depth_mm: float | None  # ground truth, simulation only
-    true_lateral_mm: float | None  # the tip's distance from the hole's axis, ground truth
+    true_lateral_mm: float | None  # tip to the nearest hole axis (a twin counts), ground truth
     max_strain_px: float
     pose_error: dict[str, float] | None  # te_mm, re_deg of the vision estimate (simulation)
     series: dict[str, NDArray] = field(default_factory=dict, repr=False)
