@@ -13,10 +13,10 @@ from the scene centroid with a grid of orientations (the opening axis on a hemis
 the camera, times roll steps within one symmetry period: a symmetric part spends the rolls it
 does not need on a finer axis grid). Every hypothesis gets a short point-to-plane ICP with a
 Tukey kernel at the coarse voxel size, the best few a longer one, the winner a full-resolution
-one; last, turns about the opening axis that the depth image agrees with better are refined
-too (look-alike rolls of near-symmetric parts). The score of a pose is the fraction of scene
-points the mesh explains times the fraction of the mesh's camera-facing surface that the depth
-image confirms.
+one; last, turns about the opening axis whose rendered depth matches the image better are
+refined too, and the rendering decides among them (look-alike rolls of near-symmetric
+parts). The score of a pose is the fraction of scene points the mesh explains times the
+fraction of the mesh's camera-facing surface that the depth image confirms.
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ class IcpConfig:
     medium_points: int = 1500  # cap on the medium scene cloud (seeded random subset)
     fine_voxel_m: float = 0.0005  # scene voxel of the last ICP stage (about full resolution)
     model_samples: int = 30000  # points sampled on the mesh surface (with face normals)
+    visibility_directions: int = 64  # views from the opening's side that decide what is seen
     axis_directions: int = 16  # opening-axis directions on the hemisphere facing the camera
     roll_step_deg: float = 60.0  # roll grid for parts without symmetry (coarser for n-fold)
     screen_points: int = 300  # scene points when screening hypotheses
@@ -102,10 +103,14 @@ class IcpConfig:
     ransac_iterations: int = 20000
     inlier_tolerance_m: float = 0.0015  # agreement between posed mesh and depth, for score
     max_scene_points: int = 4000  # fine-stage cap (random subset, seeded)
-    retry_below_score: float = 0.7  # search a denser grid when the best score is lower
+    retry_below_score: float = 0.7  # search a denser grid when the best score is lower, ...
+    retry_above_discrepancy: float = 0.5  # ... or the best rendering worse (depth_discrepancy)
     alternative_roll_step_deg: float = 15.0  # turns about the opening axis tried at the end
-    alternative_tolerance_m: float = 0.00075  # depth agreement that judges those turns
     alternatives_refined: int = 2  # how many better-looking turns get a final ICP
+    # render-and-compare that judges those turns: depth differences are truncated here, ...
+    render_tolerance_m: float = 0.002
+    render_margin_px: int = 8  # ... over the mask's bounding box widened by this, ...
+    render_screen_pixels: int = 1500  # ... thinned to about this many pixels to screen turns
     # the camera is placed to see the opening: drop hypotheses with the hole facing away
     opening_faces_camera: bool = True
     seed: int = 0
@@ -113,15 +118,17 @@ class IcpConfig:
     def __post_init__(self) -> None:
         if not 0 < self.fine_voxel_m <= self.medium_voxel_m <= self.coarse_voxel_m:
             raise ValueError("need 0 < fine_voxel_m <= medium_voxel_m <= coarse_voxel_m")
-        for name in ("model_samples", "axis_directions", "screen_points", "screen_model_points",
-                     "screen_iterations", "medium_points",
-                     "refine_best", "ransac_iterations", "max_scene_points"):
+        for name in ("model_samples", "visibility_directions", "axis_directions",
+                     "screen_points", "screen_model_points", "screen_iterations",
+                     "medium_points", "refine_best", "ransac_iterations", "max_scene_points",
+                     "render_margin_px", "render_screen_pixels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.roll_step_deg <= 360:
             raise ValueError(f"roll_step_deg must be in (0, 360], got {self.roll_step_deg}")
-        if self.inlier_tolerance_m <= 0:
-            raise ValueError("inlier_tolerance_m must be positive")
+        for name in ("inlier_tolerance_m", "render_tolerance_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -137,6 +144,7 @@ class ModelCloud:
     screen_normals: NDArray  # (M, 3)
     T_obj_opening: NDArray
     symmetry: Symmetry
+    raycaster: o3d.t.geometry.RaycastingScene  # the mesh, for rendering depth
 
 
 def _cloud(points: NDArray, normals: NDArray | None = None) -> o3d.geometry.PointCloud:
@@ -151,13 +159,48 @@ def _fpfh(cloud: o3d.geometry.PointCloud, voxel_m: float) -> reg.Feature:
     return reg.compute_fpfh_feature(cloud, param)
 
 
+def _raycaster(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
+    raycaster = o3d.t.geometry.RaycastingScene()
+    raycaster.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+                            o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)))
+    return raycaster
+
+
+def seen_from_outside(
+    raycaster: o3d.t.geometry.RaycastingScene, points: NDArray, normals: NDArray,
+    directions: NDArray, offset_m: float = 2e-5,
+) -> NDArray:
+    """Which surface points (N,) a distant camera looking back along one of ``directions``
+    (M, 3) would see: the ray from the point out along the direction escapes the mesh."""
+    seen = np.zeros(len(points), dtype=bool)
+    origins = points + offset_m * normals
+    for direction in directions:
+        facing = ~seen & (normals @ direction > 0.05)
+        if not facing.any():
+            continue
+        rays = np.hstack([origins[facing], np.broadcast_to(direction, (facing.sum(), 3))])
+        hit = raycaster.test_occlusions(o3d.core.Tensor(rays.astype(np.float32))).numpy()
+        seen[np.flatnonzero(facing)[~hit]] = True
+    return seen
+
+
 def prepare_model(
     mesh: trimesh.Trimesh, T_obj_opening: NDArray, symmetry: Symmetry, config: IcpConfig
 ) -> ModelCloud:
-    """Sample the mesh surface (seeded) and compute the coarse cloud's FPFH features."""
+    """Sample the mesh surface (seeded) and compute the coarse cloud's FPFH features.
+
+    Only surface a camera on the opening's side can see is kept (rays from the opening's
+    hemisphere): a keyway's floor or a pin chamber's walls, which no camera sees, would let
+    ICP fit the image of the face to them.
+    """
     points, face_index = trimesh.sample.sample_surface(mesh, config.model_samples, seed=config.seed)
     points = np.asarray(points)
     normals = np.asarray(mesh.face_normals)[face_index]
+    raycaster = _raycaster(mesh)
+    R_obj_opening = np.asarray(T_obj_opening, dtype=float)[:3, :3]
+    directions = -fibonacci_hemisphere(config.visibility_directions) @ R_obj_opening.T
+    seen = seen_from_outside(raycaster, points, normals, directions)
+    points, normals = points[seen], normals[seen]
     screen = np.random.default_rng(config.seed).choice(
         len(points), min(len(points), config.screen_model_points), replace=False
     )
@@ -174,6 +217,7 @@ def prepare_model(
         screen_normals=normals[screen],
         T_obj_opening=np.asarray(T_obj_opening, dtype=float),
         symmetry=symmetry,
+        raycaster=raycaster,
     )
 
 
@@ -274,6 +318,67 @@ def visible_agreement(
     return agree / max(agree + contradict, 1)
 
 
+@dataclass(frozen=True)
+class DepthWindow:
+    """The pixels a render-and-compare check looks at, with their observed depth."""
+
+    u: NDArray  # (N,) pixel columns
+    v: NDArray  # (N,) pixel rows
+    observed_m: NDArray  # (N,) depth, all valid (> 0)
+    in_mask: NDArray  # (N,) bool
+
+    def thinned(self, max_pixels: int) -> DepthWindow:
+        """Every k-th pixel, so that about ``max_pixels`` remain."""
+        step = max(1, len(self.u) // max_pixels)
+        return DepthWindow(self.u[::step], self.v[::step], self.observed_m[::step],
+                           self.in_mask[::step])
+
+
+def depth_window(depth_m: NDArray, mask: NDArray, margin_px: int) -> DepthWindow:
+    """The pixels with depth inside the mask's bounding box widened by ``margin_px``."""
+    rows, cols = np.nonzero(mask)
+    height, width = depth_m.shape
+    v0, v1 = max(rows.min() - margin_px, 0), min(rows.max() + margin_px + 1, height)
+    u0, u1 = max(cols.min() - margin_px, 0), min(cols.max() + margin_px + 1, width)
+    v, u = np.nonzero(depth_m[v0:v1, u0:u1] > 0)
+    v, u = v + v0, u + u0
+    return DepthWindow(u, v, depth_m[v, u].astype(float), np.asarray(mask, dtype=bool)[v, u])
+
+
+def rendered_depth_m(
+    raycaster: o3d.t.geometry.RaycastingScene, T_cam_obj: NDArray, K: NDArray,
+    u: NDArray, v: NDArray,
+) -> NDArray:
+    """Depth of the posed mesh at pixels (u, v): the first hit along each ray, inf on a miss."""
+    rays_cam = np.column_stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1],
+                                np.ones(len(u))])
+    T_obj_cam = invert(T_cam_obj)
+    directions_obj = rays_cam @ T_obj_cam[:3, :3].T  # unit z in the camera: t_hit is depth
+    origins_obj = np.broadcast_to(T_obj_cam[:3, 3], directions_obj.shape)
+    rays = o3d.core.Tensor(np.hstack([origins_obj, directions_obj]).astype(np.float32))
+    return raycaster.cast_rays(rays)["t_hit"].numpy().astype(float)
+
+
+def depth_discrepancy(
+    T_cam_obj: NDArray, raycaster: o3d.t.geometry.RaycastingScene, window: DepthWindow,
+    K: NDArray, tolerance_m: float,
+) -> float:
+    """How badly the posed mesh's rendered depth matches the image, in [0, 1] (0: perfectly).
+
+    The mean difference, truncated at ``tolerance_m`` and divided by it, over the window's
+    pixels where the mesh or the mask is: a masked pixel the mesh misses counts fully, an
+    unmasked one nothing. Unlike ``visible_agreement`` this sees free space where the image
+    shows surface (a keyway rendered where the face is), which is what tells look-alike rolls
+    of a part apart.
+    """
+    rendered = rendered_depth_m(raycaster, T_cam_obj, K, window.u, window.v)
+    hit = np.isfinite(rendered)
+    error = np.where(hit, np.minimum(np.abs(window.observed_m - rendered), tolerance_m),
+                     tolerance_m)
+    counted = hit | window.in_mask
+    return float(error[counted].sum() / max(np.count_nonzero(counted), 1) / tolerance_m)
+
+
 def scene_coarse_cloud(points_cam: NDArray, config: IcpConfig) -> o3d.geometry.PointCloud:
     """Voxel-downsampled scene with normals oriented towards the camera."""
     coarse = _cloud(points_cam).voxel_down_sample(config.coarse_voxel_m)
@@ -308,12 +413,17 @@ def grid_hypotheses(
     view_cam = centroid_cam / np.linalg.norm(centroid_cam)
     hypotheses = []
     for R_cam_obj in orientation_hypotheses(model, axis_directions, roll_step_deg):
-        # match the scene centroid to the centroid of the side the camera would see
-        facing = (model.screen_normals @ R_cam_obj.T) @ view_cam < 0
-        visible_obj = model.screen_points[facing] if facing.any() else model.screen_points
+        # match the scene centroid to the centroid of the side the camera would see, each
+        # surface sample weighted by its foreshortening (as pixels sample it): a tall wall
+        # seen at a grazing angle would pull the centre deep into the part
+        foreshortening = -(model.screen_normals @ R_cam_obj.T) @ view_cam
+        weights = np.clip(foreshortening, 0.0, None)
+        if weights.sum() == 0:
+            weights = np.ones(len(weights))
         T_cam_obj = np.eye(4)
         T_cam_obj[:3, :3] = R_cam_obj
-        T_cam_obj[:3, 3] = centroid_cam - R_cam_obj @ visible_obj.mean(axis=0)
+        T_cam_obj[:3, 3] = centroid_cam - R_cam_obj @ np.average(model.screen_points, axis=0,
+                                                                 weights=weights)
         hypotheses.append(invert(T_cam_obj))
     return hypotheses
 
@@ -339,8 +449,9 @@ def _screen_and_refine(
     hypotheses: list[NDArray], scene_coarse: o3d.geometry.PointCloud,
     scene_medium: o3d.geometry.PointCloud, model: ModelCloud, depth_m: NDArray, K: NDArray,
     config: IcpConfig, rng: np.random.Generator,
-) -> tuple[NDArray, float]:
-    """Best (T_obj_cam, score): short ICP on every hypothesis, longer on the best few."""
+) -> list[tuple[float, NDArray]]:
+    """Short ICP on every hypothesis, longer on the best few: those, as (score, T_obj_cam),
+    best first."""
     scene_screen = _subset(scene_coarse, config.screen_points, rng)
     coarse_distance = 3.0 * config.coarse_voxel_m
     screened = []
@@ -358,7 +469,7 @@ def _screen_and_refine(
     if not screened:
         raise ValueError("no pose hypothesis shows the opening to the camera")
     screened.sort(key=lambda item: -item[0])
-    best_T, best_score = np.eye(4), -1.0
+    refined = []
     for _, T_obj_cam in screened[: config.refine_best]:
         result = icp_point_to_plane(scene_medium, model.coarse, T_obj_cam, coarse_distance, 20)
         result = icp_point_to_plane(
@@ -366,9 +477,8 @@ def _screen_and_refine(
         )
         score = _score(result.transformation, result.fitness, model.screen_points,
                        model.screen_normals, depth_m, K, config)
-        if score > best_score:
-            best_T, best_score = np.asarray(result.transformation), score
-    return best_T, best_score
+        refined.append((score, np.asarray(result.transformation)))
+    return sorted(refined, key=lambda item: -item[0])
 
 
 def register_depth(
@@ -377,7 +487,13 @@ def register_depth(
     """The pure core of ``IcpPoseEstimator``: ``(T_cam_obj, score)`` from a masked depth image.
 
     When even the best hypothesis explains the image poorly (score below
-    ``config.retry_below_score``), the orientation grid is searched again twice as densely.
+    ``config.retry_below_score``, or none renders better than ``retry_above_discrepancy``),
+    the orientation grid is searched again twice as densely.
+    The last word is the rendering's (``depth_discrepancy``): of the best few hypotheses, the
+    one whose rendered depth matches the image best and its better-rendering turns
+    (``roll_alternatives``) get a full-resolution ICP, and the best rendering of those wins.
+    The point scores alone can prefer a pose that fits the image to the wrong surface, which
+    the rendering sees as the mesh standing in front of or behind the image.
     """
     rng = np.random.default_rng(config.seed)
     points_cam = backproject(depth_m, K, mask)
@@ -388,50 +504,57 @@ def register_depth(
     )
     hypotheses = [global_hypothesis(scene_coarse, model, config)]
     hypotheses += grid_hypotheses(points_cam, model, config.axis_directions, config.roll_step_deg)
-    T_obj_cam, score = _screen_and_refine(
+    window = depth_window(depth_m, mask, config.render_margin_px)
+    screen = window.thinned(config.render_screen_pixels)
+
+    def discrepancy(T_obj_cam: NDArray, pixels: DepthWindow) -> float:
+        return depth_discrepancy(invert(T_obj_cam), model.raycaster, pixels, K,
+                                 config.render_tolerance_m)
+
+    candidates = _screen_and_refine(
         hypotheses, scene_coarse, scene_medium, model, depth_m, K, config, rng
     )
-    if score < config.retry_below_score:
-        log.debug("icp: best score %.3f, searching a denser orientation grid", score)
+    starts = [T for _, T in candidates]
+    best_start = min(starts, key=lambda T: discrepancy(T, screen))
+    if (candidates[0][0] < config.retry_below_score
+            or discrepancy(best_start, screen) > config.retry_above_discrepancy):
+        log.debug("icp: best score %.3f, searching a denser orientation grid", candidates[0][0])
         dense = grid_hypotheses(
             points_cam, model, 2 * config.axis_directions, config.roll_step_deg / 2.0
         )
-        T_retry, score_retry = _screen_and_refine(
+        starts += [T for _, T in _screen_and_refine(
             dense, scene_coarse, scene_medium, model, depth_m, K, config, rng
-        )
-        if score_retry > score:
-            T_obj_cam, score = T_retry, score_retry
+        )]
+        best_start = min(starts, key=lambda T: discrepancy(T, screen))
+    starts = [best_start, *roll_alternatives(best_start, model, window, K, config)]
     scene_fine = _subset(scene.voxel_down_sample(config.fine_voxel_m), config.max_scene_points, rng)
-    refined = []  # (fine agreement, T_obj_cam, fitness)
-    for T_start in [T_obj_cam, *roll_alternatives(T_obj_cam, model, depth_m, K, config)]:
+    refined = []  # (depth discrepancy, T_obj_cam, fitness)
+    for T_start in starts:
         for distance_m in (config.coarse_voxel_m, config.inlier_tolerance_m):
             result = icp_point_to_plane(scene_fine, model.fine, T_start, distance_m, 30)
             T_start = result.transformation
         T_obj_cam_refined = np.asarray(result.transformation)
-        fine_agreement = visible_agreement(invert(T_obj_cam_refined), model.points,
-                                           model.normals, depth_m, K,
-                                           config.alternative_tolerance_m)
-        refined.append((result.fitness * fine_agreement, T_obj_cam_refined, result.fitness))
-    # the look-alike rolls are told apart at the fine tolerance; the reported score is the
-    # usual one (comparable across estimates)
-    _, best_T, fitness = max(refined, key=lambda item: item[0])
+        refined.append((discrepancy(T_obj_cam_refined, window), T_obj_cam_refined,
+                        result.fitness))
+    # the reported score is the usual one (comparable across estimates)
+    _, best_T, fitness = min(refined, key=lambda item: item[0])
     score = _score(best_T, fitness, model.points, model.normals, depth_m, K, config)
     return invert(best_T), float(score)
 
 
 def roll_alternatives(
-    T_obj_cam: NDArray, model: ModelCloud, depth_m: NDArray, K: NDArray, config: IcpConfig
+    T_obj_cam: NDArray, model: ModelCloud, window: DepthWindow, K: NDArray, config: IcpConfig
 ) -> list[NDArray]:
-    """The pose turned about the opening's axis where the depth image agrees better (T_obj_cam).
+    """The pose turned about the opening's axis where the rendered depth matches better (T_obj_cam).
 
     Near-symmetric parts (a lock with an off-centre keyway, a gear with a hexagonal recess)
     pull ICP into the wrong one of several look-alike rolls; small features decide, so turned
-    poses are compared at ``alternative_tolerance_m`` on the full model and the best few that
-    beat the current one are refined. Turns are about the opening axis and about the parallel
-    axis through the centre of its bounding box (an outline symmetric about its own centre, the
-    opening off it). The whole circle is searched even for an n-fold part: a declared symmetry
-    may ignore a small feature the depth image still shows, and equivalent turns only tie.
-    A continuous symmetry has nothing to search.
+    poses are rendered and compared with the image (``depth_discrepancy`` on a thinned window)
+    and the best few that beat the current one are refined. Turns are about the opening axis
+    and about the parallel axis through the centre of its bounding box (an outline symmetric
+    about its own centre, the opening off it). The whole circle is searched even for an n-fold
+    part: a declared symmetry may ignore a small feature the depth image still shows, and
+    equivalent turns only tie. A continuous symmetry has nothing to search.
     """
     if model.symmetry.order == 0:
         return []
@@ -440,12 +563,13 @@ def roll_alternatives(
     points_opening = model.points @ T_opening_obj[:3, :3].T + T_opening_obj[:3, 3]
     centre = 0.5 * (points_opening.min(axis=0) + points_opening.max(axis=0))  # of the outline
     pivots = [np.zeros(3), np.array([centre[0], centre[1], 0.0])]
+    screen = window.thinned(config.render_screen_pixels)
 
-    def agreement(T_cam_opening_turned: NDArray) -> float:
-        return visible_agreement(T_cam_opening_turned @ T_opening_obj, model.points,
-                                 model.normals, depth_m, K, config.alternative_tolerance_m)
+    def discrepancy(T_cam_opening_turned: NDArray) -> float:
+        return depth_discrepancy(T_cam_opening_turned @ T_opening_obj, model.raycaster, screen,
+                                 K, config.render_tolerance_m)
 
-    current = agreement(T_cam_opening)
+    current = discrepancy(T_cam_opening)
     better = []
     for pivot in pivots[: 2 if np.linalg.norm(pivots[1]) > 1e-3 else 1]:
         for angle_deg in np.arange(config.alternative_roll_step_deg, 360.0 - 1e-6,
@@ -454,10 +578,10 @@ def roll_alternatives(
             turn[:3, :3] = Rotation.from_euler("z", angle_deg, degrees=True).as_matrix()
             turn[:3, 3] = pivot - turn[:3, :3] @ pivot
             turned = T_cam_opening @ turn
-            candidate = agreement(turned)
-            if candidate > current:
+            candidate = discrepancy(turned)
+            if candidate < current:
                 better.append((candidate, invert(turned @ T_opening_obj)))
-    better.sort(key=lambda item: -item[0])
+    better.sort(key=lambda item: item[0])
     return [T for _, T in better[: config.alternatives_refined]]
 
 

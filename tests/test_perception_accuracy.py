@@ -18,19 +18,10 @@ from perception.segmentation import DepthSegmenter
 from pipeline.pose_eval import evaluate, sim_samples, surface_points, target_symmetry
 
 SAMPLES = 10
-AMBIGUOUS = {  # geometry the simulated D435 depth cannot disambiguate (known, measured)
-    "00346": "the plate is symmetric about its own centre, not the hole's axis: a 180 deg turn "
-             "puts the estimate on the twin hole 11.8 mm away",
-    "L4": "the keyway that breaks the lock's square symmetry is too narrow for the depth "
-          "noise and edge holes: 90/180 deg roll errors",
-}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("object_id", [
-    pytest.param(i, marks=pytest.mark.xfail(reason=AMBIGUOUS[i])) if i in AMBIGUOUS else i
-    for i in (*PAPER_IDS, *LOCK_IDS)
-])
+@pytest.mark.parametrize("object_id", [*PAPER_IDS, *LOCK_IDS])
 def test_accuracy_targets(object_id):
     obj = get_object(object_id)
     symmetry = target_symmetry(obj)

@@ -18,6 +18,8 @@ from perception.optional import MissingDependencyError
 from perception.pose import (
     IcpConfig,
     IcpPoseEstimator,
+    depth_discrepancy,
+    depth_window,
     make_estimator,
     orientation_hypotheses,
     prepare_model,
@@ -133,8 +135,62 @@ def test_a_small_feature_decides_between_look_alike_rolls():
     turn = np.eye(4)
     turn[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     T_cam_wrong = sample.T_cam_target @ opening @ turn @ np.linalg.inv(opening)
-    alternatives = roll_alternatives(np.linalg.inv(T_cam_wrong), model, sample.frame.depth_m,
+    window = depth_window(sample.frame.depth_m, sample.target_mask, margin_px=8)
+    alternatives = roll_alternatives(np.linalg.inv(T_cam_wrong), model, window,
                                      sample.frame.K, estimator.config)
     assert alternatives
     best = pose_error(np.linalg.inv(alternatives[0]), sample.T_cam_target, opening, Symmetry(1))
     assert best.re_deg < 1.0 and best.te_m < 1e-4
+
+
+def test_rendering_sees_a_face_fitted_to_a_surface_behind_it():
+    """The true pose renders close to the image; the same pose 5 mm farther away (the face
+    fitted to a surface inside the part) and a wrong roll render worse."""
+    obj = get_object("L4")
+    (sample,) = render_protocol_samples(obj, count=1, seed=3)
+    estimator = IcpPoseEstimator()
+    model, config = estimator.prepared(obj), estimator.config
+    window = depth_window(sample.frame.depth_m, sample.target_mask, config.render_margin_px)
+
+    def discrepancy(T_cam_obj):
+        return depth_discrepancy(T_cam_obj, model.raycaster, window, sample.frame.K,
+                                 config.render_tolerance_m)
+
+    deeper = sample.T_cam_target.copy()
+    deeper[:3, 3] *= 1.0 + 0.005 / np.linalg.norm(deeper[:3, 3])
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    opening = obj.T_target_opening
+    turned = sample.T_cam_target @ opening @ turn @ np.linalg.inv(opening)
+    truth = discrepancy(sample.T_cam_target)
+    assert 0.0 <= truth < 0.5
+    assert discrepancy(deeper) > truth + 0.3
+    assert discrepancy(turned) > truth + 0.01
+
+
+def test_the_model_keeps_only_surface_a_camera_can_see():
+    """Convex pieces that touch (as the locks are built) around a blind hole 0.2 mm square and
+    10 mm deep: the touching faces, the hole's lower half and the underside are dropped, the
+    top and the outer sides kept."""
+    def box(lo_mm, hi_mm):
+        piece = trimesh.creation.box(np.subtract(hi_mm, lo_mm) * 1e-3)
+        piece.apply_translation(np.add(lo_mm, hi_mm) * 0.5e-3)
+        return piece
+
+    mesh = trimesh.util.concatenate([
+        box((-10, -10, 0), (0, 10, 10)), box((0.2, -10, 0), (10, 10, 10)),
+        box((0, -10, 0), (0.2, 0, 10)), box((0, 0.2, 0), (0.2, 10, 10)),
+        box((-10, -10, -1), (10, 10, 0)),  # the floor under them all
+    ])
+    opening = np.eye(4)
+    opening[:2, 3], opening[2, 3] = 1e-4, 0.01
+    model = prepare_model(mesh, opening, Symmetry(1), IcpConfig(model_samples=20000))
+    points, normals = model.points, model.normals
+    assert np.all(normals[:, 2] > -0.5)  # no underside
+    floor_top = (np.abs(points[:, 2]) < 1e-6) & np.isclose(normals[:, 2], 1.0)
+    assert not floor_top.any()  # it lies under the pieces
+    inner = np.all(np.abs(points[:, :2]) < 0.0099, axis=1) & (points[:, 2] < 0.0099)
+    assert not (inner & (points[:, 2] < 0.005)).any()  # touching faces, the hole deep down
+    top = np.isclose(normals[:, 2], 1.0) & (points[:, 2] > 0.0099)
+    side = np.isclose(np.abs(normals[:, 0]), 1.0) & (np.abs(points[:, 0]) > 0.0099)
+    assert top.sum() > 1000 and side.sum() > 500
