@@ -13,7 +13,8 @@ pieces; pins that a key must lift are ``SpringPin``s (slide joints in the scene)
   with dimples on both sides, three spring-loaded side pins per side.
 - L3 tubular: an annular opening between a housing bore and a core post, a flat face, a nub
   on the key that fits one slot (orientation about the axis matters), seven axial pins that
-  the cut end of the tube pushes in.
+  the cut end of the tube pushes in; a mounting lug on the slot's side, below the face, as
+  cam locks carry (the slot alone, 1 mm wide, is below what a camera at 20-40 cm resolves).
 - L4 disc-detainer: a half-round key in a D-shaped keyway, the face sloping toward the
   opening. Simplified: the rotating detainer discs are not modelled (static keyway).
 """
@@ -312,7 +313,8 @@ def _l2_dimpled(c: float) -> dict:
 
 
 def _l3_tubular(c: float) -> dict:
-    """L3: a 7-pin tubular lock: 9.5 mm tube key (0.85 mm wall), nub at +x, flat face."""
+    """L3: a 7-pin tubular lock: 9.5 mm tube key (0.85 mm wall), nub at +x, flat face, a
+    mounting lug at +x."""
     depth = 10.0 * MM
     sides = 32
     step = 2 * np.pi / sides
@@ -322,6 +324,7 @@ def _l3_tubular(c: float) -> dict:
     z_annulus = FACE_Z - 18.0 * MM  # the annulus holds the pins behind the key's travel
     target: Pieces = [
         box((-12 * MM, -12 * MM, 0.0), (12 * MM, 12 * MM, z_annulus)),
+        box((12 * MM, -6 * MM, 0.0), (20 * MM, 6 * MM, FACE_Z - 6.0 * MM)),  # the lug, at +x
         *bore(
             r_house,
             square_outline(12 * MM, 12 * MM),
@@ -387,11 +390,13 @@ def _l4_disc_detainer(c: float) -> dict:
     return dict(held=[blade, head], target=target, depth=depth, grasp=grasp, pins=())
 
 
-_LOCKS: dict[str, tuple[str, Callable[[float], dict]]] = {
-    "L1": ("pin-tumbler lock", _l1_pin_tumbler),
-    "L2": ("dimpled-key cam lock", _l2_dimpled),
-    "L3": ("tubular cam lock", _l3_tubular),
-    "L4": ("disc-detainer padlock", _l4_disc_detainer),
+# name, builder, the keyway's symmetry about the axis (by design: L2's dimple key is
+# reversible, a half turn maps its keyway, pins and key onto themselves; the others fit one way)
+_LOCKS: dict[str, tuple[str, Callable[[float], dict], Symmetry]] = {
+    "L1": ("pin-tumbler lock", _l1_pin_tumbler, Symmetry(1)),
+    "L2": ("dimpled-key cam lock", _l2_dimpled, Symmetry(2)),
+    "L3": ("tubular cam lock", _l3_tubular, Symmetry(1)),
+    "L4": ("disc-detainer padlock", _l4_disc_detainer, Symmetry(1)),
 }
 
 
@@ -399,7 +404,7 @@ def build_lock(lock_id: str, *, chamfer_mm: float | None = None) -> InsertionObj
     """Lock ``L1``-``L4``; ``chamfer_mm`` None: ``DEFAULT_CHAMFER_MM`` on key tip and mouth."""
     if lock_id not in _LOCKS:
         raise KeyError(f"unknown lock {lock_id!r}; locks: {', '.join(_LOCKS)}")
-    title, build = _LOCKS[lock_id]
+    title, build, symmetry = _LOCKS[lock_id]
     chamfer = DEFAULT_CHAMFER_MM if chamfer_mm is None else chamfer_mm
     parts = build(chamfer * MM)
     return parametric_object(
@@ -411,7 +416,7 @@ def build_lock(lock_id: str, *, chamfer_mm: float | None = None) -> InsertionObj
         depth_m=parts["depth"],
         geometry_source="parametric (estac lock design)",
         chamfer_mm=chamfer,
-        symmetry=Symmetry(1),
+        symmetry=symmetry,
         kind="lock",
         grasp=parts["grasp"],
         spring_pins=parts["pins"],

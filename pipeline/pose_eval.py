@@ -126,9 +126,11 @@ def target_symmetry(obj: InsertionObject) -> Symmetry:
     The test runs on the surface visible from the protocol's range of elevations, all round
     (``models.viewing_scene.visible_surface_points``): features only seen from the side or
     from below (such as notches at the foot of 00340's disc) cannot be told apart from above,
-    so they do not break the symmetry the evaluation grants.
+    so they do not break the symmetry the evaluation grants. A lock's symmetry is its
+    keyway's, known by design: a turn that maps its body onto itself but not its keyway (the
+    slot for L3's nub) is an error however small the feature.
     """
-    if obj.symmetry.order != 1:
+    if obj.symmetry.order != 1 or obj.kind == "lock":
         return obj.symmetry
     from models.viewing_scene import visible_surface_points
 
