@@ -7,16 +7,17 @@ the depth image, ``time_s`` is the wall time of the call. Estimators are registe
 (``make_estimator("icp")``) for ``--estimator`` flags.
 
 ``IcpPoseEstimator`` (Open3D, CPU): the masked depth becomes scene points, registered INTO
-points sampled from the target mesh (scene -> model: the partial view is a subset of the
-whole surface, so no visibility rendering is needed). Hypotheses come from FPFH + RANSAC and
-from the scene centroid with a grid of orientations (the opening axis on a hemisphere facing
-the camera, times roll steps within one symmetry period: a symmetric part spends the rolls it
-does not need on a finer axis grid). Every hypothesis gets a short point-to-plane ICP with a
-Tukey kernel at the coarse voxel size, the best few a longer one, the winner a full-resolution
-one; last, turns about the opening axis whose rendered depth matches the image better are
-refined too, and the rendering decides among them (look-alike rolls of near-symmetric
-parts). The score of a pose is the fraction of scene points the mesh explains times the
-fraction of the mesh's camera-facing surface that the depth image confirms.
+points sampled from the target mesh where a camera on the opening's side can see it (scene ->
+model: the partial view is a subset of that surface, so no per-view visibility is needed).
+Hypotheses come from FPFH + RANSAC and from the scene centroid with a grid of orientations
+(the opening axis on a hemisphere facing the camera, times roll steps within one symmetry
+period: a symmetric part spends the rolls it does not need on a finer axis grid). Every
+hypothesis gets a short point-to-plane ICP with a Tukey kernel at the coarse voxel size, the
+best few a longer one. The mesh's depth is then rendered at those poses and compared with the
+image: the best one, and its turns about the opening axis that render better (look-alike
+rolls of near-symmetric parts), get a full-resolution ICP, and the best rendering wins. The
+score of a pose is the fraction of scene points the mesh explains times the fraction of the
+mesh's camera-facing surface that the depth image confirms.
 """
 
 from __future__ import annotations
