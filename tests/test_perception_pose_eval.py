@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from models.catalogue import InsertionObject, Symmetry
+from models.catalogue import InsertionObject, Symmetry, get_object
 from pipeline.pose_eval import main, target_symmetry
 
 JSON_KEYS = {"object", "samples", "estimator", "rot_err_deg", "trans_err_m", "re_deg_median",
@@ -70,3 +70,17 @@ def test_symmetry_is_the_one_the_cameras_see():
     declared = InsertionObject("block", "block", block, block, opening, 0.005, "parametric",
                                symmetry=Symmetry(4))
     assert target_symmetry(declared).order == 4  # the catalogue's word wins when it has one
+
+
+def test_a_lock_keeps_the_symmetry_of_its_keyway():
+    """L3's body looks the same turned a quarter (bar its lug) but its key fits one way; L2's
+    dimple key is reversible. The design, not the look of the body, decides."""
+    assert target_symmetry(get_object("L3")).order == 1
+    assert target_symmetry(get_object("L2")).order == 2
+    block = trimesh.creation.box((0.02, 0.02, 0.01))
+    block.apply_translation((0.0, 0.0, 0.005))
+    opening = np.eye(4)
+    opening[2, 3] = 0.01
+    square_lock = InsertionObject("sq", "sq", block, block, opening, 0.005, "parametric",
+                                  kind="lock")
+    assert target_symmetry(square_lock).order == 1  # no keyway symmetry declared
