@@ -71,11 +71,11 @@ class SimArm(Arm):
         slerp = Slerp([0.0, 1.0], rotations)
         period_s = self.world.control_period_s
         n_ticks = max(1, int(np.ceil(duration_s / period_s)))
+        fractions = np.arange(1, n_ticks + 1) / n_ticks
+        positions = T_start[:3, 3] + fractions[:, None] * (T_goal[:3, 3] - T_start[:3, 3])
+        orientations = slerp(fractions).as_matrix()  # all at once: a call per tick costs more
         try:
-            for tick in range(1, n_ticks + 1):
-                fraction = tick / n_ticks
-                position = (1 - fraction) * T_start[:3, 3] + fraction * T_goal[:3, 3]
-                R = slerp([fraction]).as_matrix()[0]
+            for position, R in zip(positions, orientations, strict=True):
                 self.world.set_tool_target(transform(R, position))
                 self.world.advance(period_s)
             self.world.set_tool_target(T_goal)

@@ -5,7 +5,9 @@ face. When the head moves on the compliant pads by ``T_pad_head`` (``models.worl
 plane's image moves by the plane-induced homography of :func:`gel_homography`: in-plane slip
 becomes a shift at 0.0634 mm/px (320 x 240), twist about the normal an in-plane rotation,
 small tilts perspective terms. ``tactile.synthetic.render_gel_frame`` then renders the gel
-texture through it with LED drift, noise and MJPEG artefacts.
+texture through it with LED drift, noise and MJPEG artefacts. Those are what the Mini's
+driver delivers: it decodes the 3280x2464 stream at 1/8 scale, which leaves each pixel its
+8x8 block's quantised mean and no block edges (``tactile.synthetic.jpeg_dc_step``).
 
 Timing: frames are captured every ``1 / frame_rate_hz`` (plus uniform jitter) of simulated
 time and become readable ``latency_s`` later. ``read()`` advances the shared world to the next
@@ -36,6 +38,7 @@ class SimGelSightConfig:
     camera_distance_m: float = 0.02  # gel camera to the gel surface (sets the perspective)
     noise_sigma: float = 2.0  # grey levels
     jpeg_quality: int | None = 80  # MJPEG artefacts; None: lossless
+    jpeg_reduced: bool = True  # as the 1/8 decode delivers them; False: 8x8 blocks of 320x240
     led_gain_drift: float = 0.03  # relative amplitude of the slow LED brightness drift
     led_bias_drift: float = 3.0  # grey levels
     led_drift_period_s: float = 40.0
@@ -157,6 +160,7 @@ class SimGelSight(TactileSensor):
             bias=c.led_bias_drift * float(np.sin(angle[1])),
             noise_sigma=c.noise_sigma,
             jpeg_quality=c.jpeg_quality,
+            jpeg_reduced=c.jpeg_reduced,
             rng=self._rng,
             fast=True,  # strain is read in whole pixels: the bilinear warp is ample and 20x faster
             noise_field=self._noise_field,

@@ -37,14 +37,16 @@ from models.scene import (
 
 log = logging.getLogger(__name__)
 
-HISTORY_LENGTH = 1024  # head-offset samples kept (about 4 s at 250 Hz) for delayed sensors
+HISTORY_LENGTH = 1024  # head-offset samples kept (about 8 s at 125 Hz) for delayed sensors
 
 
 @dataclass(frozen=True)
 class ServoConfig:
     """How the tool follows servo targets (UR servoL with lookahead ~0.06 s, gain ~100)."""
 
-    control_period_s: float = 0.004  # how often the tool pose is updated (250 Hz)
+    # how often the tool pose is updated: a UR10's (CB-series) controller runs at 125 Hz, and
+    # the paper's servoL commands were for 1/125 s (NOTES.md)
+    control_period_s: float = 0.008
     tracking_time_constant_s: float = 0.03  # first-order lag towards the target
     max_speed_m_s: float = 0.25
     max_angular_speed_rad_s: float = 1.0
@@ -71,9 +73,30 @@ class GroundTruth:
     T_pad_head: NDArray = field(repr=False)  # the head's offset from its rest pose on the pads
 
 
-def _limit_norm(vector: NDArray, limit: float) -> NDArray:
-    norm = math.sqrt(float(vector @ vector))
-    return vector * (limit / norm) if norm > limit else vector
+def _limited(x: float, y: float, z: float, limit: float) -> tuple[float, float, float]:
+    """(x, y, z) scaled down to norm ``limit`` if longer."""
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm <= limit:
+        return x, y, z
+    scale = limit / norm
+    return x * scale, y * scale, z * scale
+
+
+def _track(
+    error: list[float],
+    vel: list[float],
+    max_speed: float,
+    max_accel: float,
+    time_constant_s: float,
+    dt_s: float,
+) -> tuple[float, float, float]:
+    """The next velocity (3) towards ``error`` (3): see :func:`servo_step`."""
+    ex, ey, ez = error
+    cap = min(max_speed, math.sqrt(2.0 * max_accel * math.sqrt(ex * ex + ey * ey + ez * ez)))
+    dx, dy, dz = _limited(ex / time_constant_s, ey / time_constant_s, ez / time_constant_s, cap)
+    vx, vy, vz = vel
+    ax, ay, az = _limited(dx - vx, dy - vy, dz - vz, max_accel * dt_s)
+    return vx + ax, vy + ay, vz + az
 
 
 def servo_step(
@@ -91,20 +114,23 @@ def servo_step(
     The desired velocity is the error over the time constant, capped by the speed limit and by
     the speed from which the acceleration limit can still stop at the target; the velocity
     then moves towards it by at most the acceleration limit times ``dt_s``.
+
+    Plain floats rather than 3-vectors: this runs every control period, and numpy's per-call
+    overhead on such small arrays made it cost a third as much as the physics step.
     """
-    error = np.empty(6)
-    error[:3] = pos_target - pos
-    mujoco.mju_subQuat(error[3:], quat_target, quat)
-    new_vel = np.empty(6)
-    limits = (
-        (slice(0, 3), config.max_speed_m_s, config.max_acceleration_m_s2),
-        (slice(3, 6), config.max_angular_speed_rad_s, config.max_angular_acceleration_rad_s2),
-    )
-    for part, max_speed, max_accel in limits:
-        distance = math.sqrt(float(error[part] @ error[part]))
-        cap = min(max_speed, math.sqrt(2.0 * max_accel * distance))
-        desired = _limit_norm(error[part] / config.tracking_time_constant_s, cap)
-        new_vel[part] = vel[part] + _limit_norm(desired - vel[part], max_accel * dt_s)
+    rotation_error = np.empty(3)
+    mujoco.mju_subQuat(rotation_error, quat_target, quat)
+    old_vel = vel.tolist()
+    tau = config.tracking_time_constant_s
+    linear = _track(
+        (pos_target - pos).tolist(), old_vel[:3], config.max_speed_m_s,
+        config.max_acceleration_m_s2, tau, dt_s,
+    )  # fmt: skip
+    angular = _track(
+        rotation_error.tolist(), old_vel[3:], config.max_angular_speed_rad_s,
+        config.max_angular_acceleration_rad_s2, tau, dt_s,
+    )  # fmt: skip
+    new_vel = np.array([*linear, *angular])
     new_quat = np.array(quat, dtype=float)
     mujoco.mju_quatIntegrate(new_quat, new_vel[3:], dt_s)
     return pos + new_vel[:3] * dt_s, new_quat, new_vel

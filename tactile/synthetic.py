@@ -6,6 +6,11 @@ to frame pixel coordinates: a template point ``p`` appears at ``H p`` in the fra
 sampled with a cubic spline at float64 coordinates, so the ground truth holds to far below a
 thousandth of a pixel; sensor effects (LED gain/bias drift, noise, JPEG) are applied after.
 
+JPEG comes two ways. A frame passed through an encode/decode at its own size shows 8x8 blocks
+of its own pixels: a harsh test of a tracker. The GelSight Mini's 3280x2464 stream, decoded at
+1/8 scale as ``tactile.gelsight`` does, shows none: that decode keeps only each block's DC
+coefficient, so a pixel is its block's mean, quantised (:func:`jpeg_dc_step`).
+
 Everything here is a pure function of its arguments (randomness comes from the ``seed`` or the
 ``rng`` passed in); the MuJoCo tactile twin reuses :func:`make_gel_texture` and
 :func:`render_gel_frame`.
@@ -161,6 +166,18 @@ def _frame_noise(
     return field[dy : dy + shape[0], dx : dx + shape[1]]
 
 
+def jpeg_dc_step(quality: int) -> float:
+    """The grey-level step of a block mean in a baseline JPEG of ``quality`` (1..100).
+
+    The standard luminance table's DC entry (16) is scaled as libjpeg scales it for
+    ``quality``; the DC coefficient of an 8x8 block is 8 times its mean (level-shifted by 128).
+    """
+    if not 1 <= quality <= 100:
+        raise ValueError(f"JPEG quality must be 1..100, got {quality}")
+    scale = 5000 // quality if quality < 50 else 200 - 2 * quality
+    return min(max((16 * scale + 50) // 100, 1), 255) / 8.0
+
+
 def render_gel_frame(
     texture: NDArray,
     H: NDArray,
@@ -169,6 +186,7 @@ def render_gel_frame(
     bias: float = 0.0,
     noise_sigma: float = 2.0,
     jpeg_quality: int | None = 90,
+    jpeg_reduced: bool = False,
     rng: np.random.Generator | None = None,
     spline: NDArray | None = None,
     fast: bool = False,
@@ -177,11 +195,13 @@ def render_gel_frame(
     """The texture as the sensor sees it after the gel moved by ``H`` (template -> frame px).
 
     Pixel ``q`` of the frame shows ``gain * texture(H^-1 q) + bias`` plus Gaussian noise of
-    ``noise_sigma`` grey levels, rounded to uint8 and, unless ``jpeg_quality`` is None, passed
-    through a JPEG encode/decode at that quality. ``rng`` is required when there is noise.
-    ``spline``: the texture's :func:`spline_coefficients`, to skip refiltering it; ``fast``:
-    see :func:`warp_texture` (it also keeps the frame in float32); ``noise_field``: a
-    :func:`make_noise_field` to take the noise from.
+    ``noise_sigma`` grey levels, rounded to uint8. Unless ``jpeg_quality`` is None, JPEG at that
+    quality follows: an encode/decode of the frame itself, or with ``jpeg_reduced`` the frame
+    as the 1/8 decode of a JPEG eight times its size delivers it (block means quantised to
+    :func:`jpeg_dc_step`). ``rng`` is required when there is noise. ``spline``: the texture's
+    :func:`spline_coefficients`, to skip refiltering it; ``fast``: see :func:`warp_texture` (it
+    also keeps the frame in float32); ``noise_field``: a :func:`make_noise_field` to take the
+    noise from.
     """
     if noise_sigma > 0 and rng is None:
         raise ValueError("rng is required when noise_sigma > 0")
@@ -189,12 +209,21 @@ def render_gel_frame(
         values = _warp_bilinear(*_checked_warp_inputs(texture, H))
     else:
         values = warp_texture(texture, H, spline=spline)
-    values = gain * values + bias
+    values *= gain
+    values += bias
     if noise_sigma > 0:
         assert rng is not None
         values += noise_sigma * _frame_noise(values.shape, rng, noise_field)
-    frame = np.clip(np.rint(values), 0, 255).astype(np.uint8)
-    if jpeg_quality is not None:
+    if jpeg_quality is not None and jpeg_reduced:
+        step = jpeg_dc_step(jpeg_quality)
+        values -= 128.0  # JPEG's level shift
+        values *= 1.0 / step
+        np.rint(values, out=values)  # libjpeg rounds ties away from zero; noisy frames have none
+        values *= step
+        values += 128.0
+    np.clip(values, 0, 255, out=values)
+    frame = np.rint(values, out=values).astype(np.uint8)
+    if jpeg_quality is not None and not jpeg_reduced:
         ok, encoded = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         if not ok:
             raise RuntimeError("JPEG encoding failed")

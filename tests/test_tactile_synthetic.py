@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from tactile.synthetic import (
     head_mask,
+    jpeg_dc_step,
     make_gel_texture,
     make_noise_field,
     press_and_wiggle_sequence,
@@ -81,6 +83,27 @@ def test_render_applies_gain_bias_noise_and_jpeg() -> None:
         render_gel_frame(texture, np.eye(3))
     with pytest.raises(ValueError, match=r"\(3, 3\)"):
         render_gel_frame(texture, np.eye(2), noise_sigma=0)
+
+
+@pytest.mark.parametrize("quality", [80, 95])
+def test_reduced_jpeg_is_opencvs_eighth_scale_decode(quality: int) -> None:
+    """The GelSight Mini's frames are 1/8 decodes of a JPEG eight times their size: each
+    pixel is its 8x8 block's mean, quantised; the detail inside the blocks leaves no trace."""
+    means = np.random.default_rng(3).integers(40, 216, (30, 40)).astype(np.float32)
+    checker = np.where(np.indices((8, 8)).sum(axis=0) % 2 == 0, 24, -24)  # zero mean per block
+    full = (np.kron(means, np.ones((8, 8))) + np.tile(checker, (30, 40))).astype(np.uint8)
+    ok, encoded = cv2.imencode(".jpg", full, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    decoded = cv2.imdecode(encoded, cv2.IMREAD_REDUCED_GRAYSCALE_8)
+    reduced = render_gel_frame(
+        means, np.eye(3), noise_sigma=0, jpeg_quality=quality, jpeg_reduced=True, fast=True
+    )
+    np.testing.assert_array_equal(reduced, decoded)
+    # what it stands for: the block means' quantisation step (the DC table entry 16, scaled)
+    assert jpeg_dc_step(80) == 0.75 and jpeg_dc_step(50) == 2.0 and jpeg_dc_step(100) == 0.125
+    # a JPEG of the frame at its own size is far rougher (8x8 blocks of frame pixels)
+    own_size = render_gel_frame(means, np.eye(3), noise_sigma=0, jpeg_quality=quality, fast=True)
+    assert np.abs(own_size.astype(int) - decoded).max() > 5
 
 
 def test_noise_field_gives_fresh_noise_of_the_right_size_each_frame() -> None:
