@@ -11,7 +11,9 @@ way in along a wall), then wiggled with the paper's dither (0.2 / 0.5 / 0.2 mm a
 (15 Hz) is rendered by ``SimGelSight`` and tracked by ``tactile.strain.StrainEstimator``, as
 in the insertion loop.
 
-- ``realtime_factor_*``: simulated seconds / wall seconds of that loop (target: >= 20).
+- ``realtime_factor_*``: simulated seconds / wall seconds of that loop (target: >= 20); the
+  ground truth read each frame for ``max_penetration_mm_*`` is left out of the wall time, as
+  the insertion loop has no such read.
 - ``physics_only_realtime_factor_*``: the same motion without tactile frames (the named
   baseline: what the physics alone allows).
 - ``gel_read_ms_median_*`` (physics up to the next frame + rendering it) and
@@ -57,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--automate", default="00015", help="AutoMate id (default 00015)")
     parser.add_argument("--assets", default=None, help="AutoMate meshes directory")
     parser.add_argument(
-        "--sim-seconds", type=float, default=4.0, help="simulated seconds of wiggling per object"
+        "--sim-seconds", type=float, default=8.0, help="simulated seconds of wiggling per object"
     )
     parser.add_argument("--rgbd-frames", type=int, default=10, help="RGB-D frames to time")
 
@@ -99,6 +101,7 @@ def time_wiggling(world: SimWorld, sim_seconds: float, *, tactile: bool) -> dict
     period_s = 1.0 / SimGelSightConfig().frame_rate_hz
     t0_s, strain_px, frames, penetration_m = world.time_s, 0.0, 0, 0.0
     read_ms, track_ms = [], []
+    judge_s = 0.0  # ground truth read for the report, not part of the loop: not timed
     wall0 = time.perf_counter()
     try:
         while world.time_s - t0_s < sim_seconds:
@@ -113,10 +116,12 @@ def time_wiggling(world: SimWorld, sim_seconds: float, *, tactile: bool) -> dict
                 track_ms.append(1e3 * (time.perf_counter() - start) - read_ms[-1])
                 strain_px = max(strain_px, reading.raw_strain_px)
             frames += 1
+            start = time.perf_counter()
             penetration_m = max(penetration_m, world.ground_truth().max_penetration_m)
+            judge_s += time.perf_counter() - start
     finally:
         arm.stop()
-    wall_s = time.perf_counter() - wall0
+    wall_s = time.perf_counter() - wall0 - judge_s
     return {
         "realtime_factor": (world.time_s - t0_s) / wall_s,
         "frames": frames,
