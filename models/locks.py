@@ -14,7 +14,8 @@ pieces; pins that a key must lift are ``SpringPin``s (slide joints in the scene)
 - L3 tubular: an annular opening between a housing bore and a core post, a flat face, a nub
   on the key that fits one slot (orientation about the axis matters), seven axial pins that
   the cut end of the tube pushes in; a mounting lug on the slot's side, below the face, as
-  cam locks carry (the slot alone, 1 mm wide, is below what a camera at 20-40 cm resolves).
+  cam locks carry (the slot alone is too small a cue for a camera at 20-40 cm). Its round
+  walls have 16 sides (see ``_l3_tubular``).
 - L4 disc-detainer: a half-round key in a D-shaped keyway, the face sloping toward the
   opening. Simplified: the rotating detainer discs are not modelled (static keyway).
 """
@@ -38,7 +39,7 @@ from models.parametric import (
     hull,
     parametric_object,
     peg,
-    round_outline,
+    polygon_outline,
     square_outline,
 )
 
@@ -314,9 +315,14 @@ def _l2_dimpled(c: float) -> dict:
 
 def _l3_tubular(c: float) -> dict:
     """L3: a 7-pin tubular lock: 9.5 mm tube key (0.85 mm wall), nub at +x, flat face, a
-    mounting lug at +x."""
+    mounting lug at +x.
+
+    Round walls have 16 sides here, not 32: the tube's end pressed on the face touches it in
+    every sector, and at 32 sectors that made 60 contact points and a physics step 3x slower.
+    Key and bore are polygons in phase, so the clearance stays even (0.15 mm).
+    """
     depth = 10.0 * MM
-    sides = 32
+    sides = 16
     step = 2 * np.pi / sides
     phase = -step / 2  # sector k centred on angle k * step; the nub's slot is sector 0
     r_key_out, r_key_in = 4.75 * MM, 3.9 * MM
@@ -335,22 +341,23 @@ def _l3_tubular(c: float) -> dict:
             phase_rad=phase,
             pockets={0: r_house + 0.8 * MM},
         ),
-        peg(r_core, FACE_Z, z_annulus - 0.1 * MM, tip_chamfer_m=c, sides=sides),
-    ]
-    pin_sectors = [3, 7, 12, 16, 21, 25, 29]
+        # corners on r_core / cos: flats at r_core, facing the tube's inner flats
+        peg(r_core / np.cos(np.pi / sides), FACE_Z, z_annulus - 0.1 * MM, tip_chamfer_m=c,
+            sides=sides),
+    ]  # fmt: skip
+    pin_sectors = [2, 4, 6, 8, 10, 12, 14]  # every 45 deg but the nub's
     cuts = [0.5 * MM, 1.3 * MM, 0.8 * MM, 1.6 * MM, 0.3 * MM, 1.0 * MM, 1.4 * MM]
     z_tip = FACE_Z - depth
     z_end = np.full(sides, z_tip)
     z_end[pin_sectors] += cuts
     z_shank = FACE_Z + SHANK
-    tube = bore(
-        r_key_in, round_outline(r_key_out, sides), z_end, z_shank, sides=sides, phase_rad=phase
-    )
+    outline = polygon_outline(r_key_out, sides, phase)
+    tube = bore(r_key_in, outline, z_end, z_shank, sides=sides, phase_rad=phase)
     tube = chamfer_pieces(tube, RoundEdge((0.0, 0.0), z_tip, r_key_out, hole=False, up=False), c)
     tube = chamfer_pieces(tube, RoundEdge((0.0, 0.0), z_tip, r_key_in, hole=True, up=False), c)
-    nub = box(
-        (r_key_out - 0.1 * MM, -0.4 * MM, z_tip + c),
-        (r_key_out + 0.6 * MM, 0.4 * MM, z_tip + 2.0 * MM),
+    nub = box(  # fills its slot (a sector, 22.5 deg) but for about 1 deg of play each way
+        (r_key_out - 0.1 * MM, -0.85 * MM, z_tip + c),
+        (r_key_out + 0.6 * MM, 0.85 * MM, z_tip + 2.0 * MM),
     )
     head, grasp = _key_head(z_shank, 3.0 * MM)
     r_pin, z_rest = 0.5 * (r_key_in + r_key_out), FACE_Z - 8.0 * MM

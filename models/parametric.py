@@ -92,7 +92,8 @@ def bore(
     """A round hole of ``radius_m`` through material from z0 to z1, as ``sides`` convex sectors.
 
     ``outline(phi)`` is the distance from the axis to the outer boundary at angle ``phi`` (see
-    ``square_outline``, ``round_outline``); the hole's top/bottom edges get 45-degree chamfers.
+    ``square_outline``, ``round_outline``, ``polygon_outline``); the hole's top/bottom edges
+    get 45-degree chamfers.
     Sector k spans ``phase_rad + [k, k + 1] * 2 pi / sides``; ``z0`` may be one value per sector
     (a tube key's cut end) and ``pockets`` maps sector indices to a larger inner radius (a slot).
     ``rise_m``: the top rises by that much from the hole to the outline (a face sloping toward
@@ -131,6 +132,15 @@ def square_outline(half_x_m: float, half_y_m: float) -> Callable[[float], float]
 
 def round_outline(radius_m: float, sides: int = SIDES) -> Callable[[float], float]:
     return lambda phi: radius_m / np.cos(np.pi / sides)
+
+
+def polygon_outline(
+    flat_m: float, sides: int = SIDES, phase_rad: float = 0.0
+) -> Callable[[float], float]:
+    """Outline of the regular polygon with flats at ``flat_m`` and corners where ``bore``'s
+    sectors meet (``phase_rad + k 2 pi / sides``): a tube wall of even thickness."""
+    step = 2 * np.pi / sides
+    return lambda phi: flat_m / np.cos((phi - phase_rad) % step - step / 2)
 
 
 def assemble(pieces: Pieces) -> trimesh.Trimesh:
