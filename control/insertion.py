@@ -26,6 +26,7 @@ from control.esc import EscConfig, ExtremumSeekingController
 from control.frames import TaskFrame
 from control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
 from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
+from control.search import SearchConfig, SpiralSearch
 from tactile.sensor import SensorTimeout, TactileSensor
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ class InsertionConfig:
     strain_margin: float = 0.1  # tracked patch margin, fraction of the frame
     strain_deadband_px: float = 3.0  # strain below this reads as 0
     back_off_m: float = 0.003  # retreat along -y after an abort (0: stay)
+    search: SearchConfig | None = None  # the spiral search on a stall (None: the paper's ESC)
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -227,9 +229,12 @@ def run_insertion(
     ``task_frame`` has theta = 0 at the start pose and +y along the insertion. ``callback``
     sees every iteration and stops the run by returning False. Aborts that leave the object
     pressed (strain, following error, lost tracking) back off ``config.back_off_m``.
+    With ``config.search``, a stalled ESC's command gets the spiral's lateral offset
+    (``control.search``).
     """
     guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
     esc = ExtremumSeekingController(config.esc)
+    search = None if config.search is None else SpiralSearch(config.search)
     source = StrainSource(tactile, strain_factory or config.strain_factory(), config.read_timeout_s)
     probe = Probe(source, guarded, config.depth_m)
     samples: list[IterationSample] = []
@@ -258,7 +263,10 @@ def run_insertion(
             else:
                 if t_pending_s is not None:
                     esc.update(t_pending_s, value)
-                verdict = guarded.servo(esc.command(t_s), seen.strain_px, seen.age_s)
+                desired = esc.command(t_s)
+                if search is not None:
+                    desired += search.offset(t_s, esc.theta_hat)
+                verdict = guarded.servo(desired, seen.strain_px, seen.age_s)
                 if verdict.allowed:
                     command, clamped = verdict.theta, verdict.clamped
                     t_pending_s = t_s

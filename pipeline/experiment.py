@@ -35,6 +35,7 @@ from typing import TextIO
 
 import numpy as np
 
+from control import CONTROLLERS
 from models.catalogue import (
     LOCK_IDS,
     PAPER_CHAMFER_MM,
@@ -399,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("name", metavar="NAME", help=f"the preset: {names}")
     parser.add_argument("--objects", nargs="+", metavar="ID", help="only these catalogue ids")
     parser.add_argument("--trials", type=int, help="trials per condition (default: the preset's)")
-    parser.add_argument("--controller", help="esc or cma (default: the preset's)")
+    parser.add_argument("--controller", help=f"{', '.join(CONTROLLERS)} (default: the preset's)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="worker processes (default: all cores)")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the trials on a Ray cluster")
@@ -439,8 +440,9 @@ def _request(args: argparse.Namespace) -> tuple[Preset, list[TrialJob]]:
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
     controller = args.controller or preset.controller
-    if controller not in ("esc", "cma"):
-        raise ValueError(f"--controller must be esc or cma, not {controller!r}")
+    if controller not in CONTROLLERS:
+        choices = ", ".join(CONTROLLERS)
+        raise ValueError(f"--controller must be one of {choices}, not {controller!r}")
     max_time_s = preset.max_time_s if args.max_time_s is None else args.max_time_s
     if not (math.isfinite(max_time_s) and max_time_s > 0):
         raise ValueError(f"--max-time-s must be > 0, got {max_time_s}")

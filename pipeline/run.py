@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from control import ur10
+from control import CONTROLLERS, ur10
 from control.insertion import IterationSample
 from models.catalogue import LOCK_IDS, PAPER_CHAMFER_MM, get_object, load_object_file
 from pipeline.cli import add_common_arguments, run_tool
@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--estimator", default="icp", help="pose estimator (icp, foundationpose)")
-    parser.add_argument("--controller", choices=("esc", "cma"), default="esc")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="esc")
     parser.add_argument(
         "--chamfer-mm", type=float,
         help=f"chamfer on the opening and the tip (default: {PAPER_CHAMFER_MM} for AutoMate, "

@@ -21,10 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from control import CONTROLLERS
 from control.cma_baseline import CmaConfig, run_cma_baseline
 from control.frames import TaskFrame, matrix_to_ur_pose
 from control.insertion import InsertionConfig, IterationSample, run_insertion
 from control.safety import GuardedArm, SafetyEnvelope, StopReason
+from control.search import SearchConfig
 from models.catalogue import InsertionObject
 from perception.metrics import pose_error
 from perception.pose import make_estimator
@@ -102,14 +104,15 @@ class TrialSpec:
 
     seed: int = 0
     init: InitSpec = field(default_factory=InitSpec)
-    controller: str = "esc"  # "esc" or "cma"
+    controller: str = "esc"  # one of control.CONTROLLERS
     estimator: str = "icp"
     max_time_s: float = 900.0  # insertion time budget, the sensor's clock
     standoff_m: float = 0.0  # start this far out of the hole along the axis (paper: 0)
 
     def __post_init__(self) -> None:
-        if self.controller not in ("esc", "cma"):
-            raise ValueError(f"controller must be 'esc' or 'cma', not {self.controller!r}")
+        if self.controller not in CONTROLLERS:
+            choices = ", ".join(CONTROLLERS)
+            raise ValueError(f"controller must be one of {choices}, not {self.controller!r}")
         if not (math.isfinite(self.max_time_s) and self.max_time_s > 0):
             raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
         if not (math.isfinite(self.standoff_m) and self.standoff_m >= 0):
@@ -251,7 +254,9 @@ def _insert(
 ) -> tuple[StopReason, dict[str, NDArray]]:
     frame = plan.task_frame
     # d of the objective: the travel from the start to full depth
-    config = InsertionConfig(obj.depth_m + plan.standoff_m, timeout_s=spec.max_time_s)
+    search = SearchConfig() if spec.controller == "esc-search" else None
+    config = InsertionConfig(obj.depth_m + plan.standoff_m, timeout_s=spec.max_time_s,
+                             search=search)
     if spec.controller == "cma":
         cma_config = CmaConfig(config)
         cma = run_cma_baseline(devices.arm, devices.tactile, cma_config, frame)

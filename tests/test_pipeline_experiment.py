@@ -226,7 +226,7 @@ def test_paper_results_spot_checks():
         (["smoke", "--objects", "99999"], "valid ids"),
         (["smoke", "--workers", "0"], "--workers must be >= 1"),
         (["smoke", "--trials", "0"], "--trials must be >= 1"),
-        (["smoke", "--controller", "pid"], "--controller must be esc or cma"),
+        (["smoke", "--controller", "pid"], "--controller must be one of esc, esc-search, cma"),
         (["smoke", "--max-time-s", "-5"], "--max-time-s must be > 0"),
         (["smoke", "--ray", "auto"], "'ray' package"),
     ],

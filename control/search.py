@@ -1,0 +1,122 @@
+"""Spiral search over a face that does not funnel: an extension beyond the paper.
+
+The paper's ESC finds the hole only where the face guides the tip toward it: its lateral
+dither (0.2 mm) sees a gradient only within a dither of the hole's edge, and on a flat face
+(L3) or one sloping away (L2) a start 1.9-2.5 mm off stays on the face (the paper says so of
+both locks). There the ESC settles into a hover: pushing further along the insertion axis
+raises the strain (lambda = 0.5 mm per px), so the tip only grazes the face at the bottom of
+each insertion dither, and the estimate of the insertion axis stops advancing.
+
+``SpiralSearch`` watches for exactly that stall and then moves the command's lateral offset
+along an Archimedean spiral around where it stalled, slowly enough for the ESC to push the
+tip in once it is over the opening (there nothing resists, so the estimate advances again at
+about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept. A
+spiral that reaches its radius turns back inward and out again. The ESC itself is unchanged
+and keeps running throughout; the search only adds the offset to its command. It is the
+classic blind peg-in-hole search, triggered by the ESC's own stall.
+
+Pure: no clock, no I/O; time and the ESC's estimate are arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+_X, _Y, _Z = 0, 1, 2  # theta: x and z lateral, y the insertion axis
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """When a search starts and how it moves; metres and seconds, task frame."""
+
+    stall_window_s: float = 20.0  # no progress over this long is a stall ...
+    progress_m: float = 0.0003  # ... progress being the insertion estimate gaining this much
+    pitch_m: float = 0.0005  # between the spiral's turns: under a tip's width
+    speed_m_s: float = 0.0003  # along the spiral: the ESC needs ~1 s over a hole to engage
+    max_radius_m: float = 0.0035  # covers the paper's 2.5 mm perturbations and some drift
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"SearchConfig.{item.name} must be finite and > 0, got {value}")
+        if self.pitch_m > self.max_radius_m:
+            raise ValueError("SearchConfig.pitch_m must not exceed max_radius_m")
+
+
+def spiral_offset_m(arc_m: float, pitch_m: float, max_radius_m: float) -> tuple[float, float]:
+    """(x, z) at arc length ``arc_m`` along an Archimedean spiral out to ``max_radius_m``,
+    back in and out again (continuous, so the step limit never cuts a jump).
+
+    r = a phi with a = pitch / 2 pi; the arc length from the centre is ~ a phi^2 / 2, which
+    makes the path faster than ``arc_m`` says within its first turn (0.4 mm of arc at a
+    0.5 mm pitch) and true to 5 % after it.
+    """
+    a = pitch_m / (2.0 * math.pi)
+    out_m = max_radius_m * max_radius_m / (2.0 * a)  # arc length of one way out
+    s = math.fmod(arc_m, 2.0 * out_m)
+    s = s if s <= out_m else 2.0 * out_m - s
+    phi = math.sqrt(2.0 * s / a)
+    return a * phi * math.cos(phi), a * phi * math.sin(phi)
+
+
+class SpiralSearch:
+    """Stall watch and spiral: feed it each ESC estimate, add its offset to the command."""
+
+    def __init__(self, config: SearchConfig) -> None:
+        self.config = config
+        self._offset = np.zeros(6)  # kept after a search, the centre of the next one
+        self._history: deque[tuple[float, float]] = deque()  # (t_s, theta_hat y) of the window
+        self._search_start_s: float | None = None
+        self._stall_y_m = 0.0
+        self.searches = 0  # how many searches have started
+
+    @property
+    def searching(self) -> bool:
+        return self._search_start_s is not None
+
+    def offset(self, t_s: float, theta_hat: NDArray) -> NDArray:
+        """The lateral offset (6,) to add to the ESC's command at ``t_s``, given its estimate.
+
+        Times must not decrease.
+        """
+        y_m = float(theta_hat[_Y])
+        if self._search_start_s is None:
+            self._watch(t_s, y_m)
+        if self._search_start_s is None:
+            return self._offset.copy()
+        if y_m > self._stall_y_m + self.config.progress_m:  # engaged: keep where it is
+            self._offset = self._searched(t_s)
+            self._search_start_s = None
+            self._history.clear()
+            return self._offset.copy()
+        return self._searched(t_s)
+
+    def _watch(self, t_s: float, y_m: float) -> None:
+        history = self._history
+        history.append((t_s, y_m))
+        window_s = self.config.stall_window_s
+        while t_s - history[0][0] > window_s:
+            history.popleft()
+        if t_s - history[0][0] < 0.95 * window_s:
+            return  # not yet a full window
+        ys = [y for _, y in history]
+        if max(ys) - ys[0] < self.config.progress_m:
+            self._search_start_s = t_s
+            self._stall_y_m = max(ys)
+            self.searches += 1
+
+    def _searched(self, t_s: float) -> NDArray:
+        assert self._search_start_s is not None
+        c = self.config
+        arc_m = c.speed_m_s * (t_s - self._search_start_s)
+        dx, dz = spiral_offset_m(arc_m, c.pitch_m, c.max_radius_m)
+        offset = self._offset.copy()
+        offset[_X] += dx
+        offset[_Z] += dz
+        return offset

@@ -1,0 +1,111 @@
+"""The spiral search on a stall: its path, its trigger and its end, and the loop it joins."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
+
+from control.insertion import InsertionConfig, run_insertion
+from control.safety import StopReason
+from control.search import SearchConfig, SpiralSearch, spiral_offset_m
+
+PITCH_M, RADIUS_M = 0.0005, 0.0035
+
+
+def _path(arcs_m):
+    return np.array([spiral_offset_m(s, PITCH_M, RADIUS_M) for s in arcs_m])
+
+
+def test_the_spiral_starts_at_the_centre_and_stays_within_its_radius():
+    out_m = RADIUS_M**2 / (2 * PITCH_M / (2 * math.pi))  # arc length of one way out
+    points = _path(np.linspace(0.0, 3 * out_m, 20000))
+    radius = np.hypot(points[:, 0], points[:, 1])
+    assert radius[0] == 0.0
+    assert radius.max() <= RADIUS_M + 1e-9
+    assert radius.max() > 0.99 * RADIUS_M  # it does reach the radius ...
+    assert np.hypot(*_path([2 * out_m])[0]) < 1e-9  # ... and comes back to the centre
+    steps = np.hypot(*np.diff(points, axis=0).T)
+    assert steps.max() < 5 * (3 * out_m / 20000)  # continuous: no jump for the step limit
+
+
+def test_the_spiral_turns_are_one_pitch_apart():
+    # along +x (phi = 2 pi n) the radius is n pitches
+    a = PITCH_M / (2 * math.pi)
+    for n in (1, 2, 5):
+        phi = 2 * math.pi * n
+        x, z = _path([a * phi * phi / 2])[0]
+        assert x == pytest.approx(n * PITCH_M, rel=1e-9) and abs(z) < 1e-12
+
+
+def _feed(search, times_s, ys_m):
+    """The offsets for estimates that have the insertion axis at ``ys_m`` and nothing else."""
+    thetas = np.zeros((len(ys_m), 6))
+    thetas[:, 1] = ys_m
+    return np.array([search.offset(t, theta) for t, theta in zip(times_s, thetas, strict=True)])
+
+
+def test_no_search_while_the_insertion_advances():
+    search = SpiralSearch(SearchConfig())
+    t = np.arange(0.0, 120.0, 1 / 15)
+    offsets = _feed(search, t, 0.0001 * t)  # 0.1 mm/s: 2 mm per window
+    assert not offsets.any() and search.searches == 0
+
+
+def test_a_stall_starts_a_slow_spiral_and_progress_ends_it():
+    config = SearchConfig()
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t = np.arange(0.0, 60.0, dt)
+    offsets = _feed(search, t, np.full(t.size, 0.0004))  # stalled from the start
+    moving = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 2]) > 0)
+    assert search.searching and search.searches == 1
+    assert t[moving[0]] == pytest.approx(config.stall_window_s, abs=1.5)
+    assert not offsets[:, [1, 3, 4, 5]].any()  # lateral only
+    steps = np.hypot(*np.diff(offsets[:, [0, 2]], axis=0).T)
+    assert steps[moving[30] :].max() <= 1.05 * config.speed_m_s * dt  # slow, after its first turn
+    # the tip drops in: the insertion estimate advances, and the offset stays where it was
+    t2 = t[-1] + dt * np.arange(1, 600)
+    ys = 0.0004 + 0.0002 * (t2 - t[-1])
+    after = _feed(search, t2, ys)
+    assert not search.searching
+    held = after[np.flatnonzero(ys > 0.0004 + config.progress_m)[0] :]
+    np.testing.assert_array_equal(held, held[:1].repeat(len(held), axis=0))
+    assert np.hypot(held[0, 0], held[0, 2]) > 0
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("stall_window_s", 0.0), ("progress_m", -1e-4), ("pitch_m", math.nan), ("speed_m_s", 0.0),
+     ("pitch_m", 0.01)],
+)  # fmt: skip
+def test_config_validation_names_the_field(name, value):
+    with pytest.raises(ValueError, match=name):
+        SearchConfig(**{name: value})
+
+
+def _run_on_flat_face(search: SearchConfig | None):
+    # a flat face around a hole with a narrow chamfer, the start 2 mm off: nothing funnels
+    # the tip from there
+    world = HoleWorld(x_hole_m=0.002, chamfer_m=0.0005, seed=2)
+    arm, tactile = FakeArm(world), FakeTactile(world)
+    config = InsertionConfig(depth_m=world.depth_m, timeout_s=400.0, search=search)
+    with arm, tactile:
+        result = run_insertion(arm, tactile, config, task_frame(), strain_factory=DecodingStrain)
+    return result, world, arm
+
+
+def test_the_paper_esc_stays_on_a_flat_face():
+    result, world, _ = _run_on_flat_face(None)
+    assert result.reason is StopReason.TIMEOUT
+    assert abs(world.theta_tip[0] - world.x_hole_m) > world.clearance_m
+
+
+def test_the_search_finds_the_hole_off_a_flat_face_and_the_arm_stops():
+    result, world, arm = _run_on_flat_face(SearchConfig())
+    assert result.reason is StopReason.SUCCESS
+    assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
+    assert result.strain_px.max() < 15.0
+    assert arm.calls[-1] == "stop"
