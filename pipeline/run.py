@@ -195,7 +195,7 @@ def _body(args: argparse.Namespace) -> int:
     obj = _object(args)
     devices = _devices(args, obj, spec)
     result = _run(args, devices, obj, spec)
-    if args.plot is not None and spec.controller == "esc":
+    if args.plot is not None and spec.controller != "cma":  # the ESC's signals
         from pipeline.plots import plot_control_signals
 
         plot_control_signals(result.series, args.plot, f"{obj.object_id} seed {spec.seed}")
