@@ -7,13 +7,17 @@ both locks). There the ESC settles into a hover: pushing further along the inser
 raises the strain (lambda = 0.5 mm per px), so the tip only grazes the face at the bottom of
 each insertion dither, and the estimate of the insertion axis stops advancing.
 
-``SpiralSearch`` watches for exactly that stall and then moves the command's lateral offset
-along an Archimedean spiral around where it stalled, slowly enough for the ESC to push the
-tip in once it is over the opening (there nothing resists, so the estimate advances again at
-about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept. A
-spiral that reaches its radius turns back inward and out again. The ESC itself is unchanged
-and keeps running throughout; the search only adds the offset to its command. It is the
-classic blind peg-in-hole search, triggered by the ESC's own stall.
+The same hover stops a key that is on its keyway but turned about the insertion axis (the
+one-axis protocol's 10 deg twists of L1 and L3): the ESC's 0.675 deg twist dither finds no
+gradient there either.
+
+``SpiralSearch`` watches for exactly that stall and then offsets the command: first a sweep
+of the twist, +-12 deg around where it stalled, then an Archimedean spiral of the lateral
+position, out to 3.5 mm and back, and so on; each slowly enough for the ESC to push the tip
+in once it is aligned with the opening (there nothing resists, so the estimate advances again
+at about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept.
+The ESC itself is unchanged and keeps running throughout; the search only adds the offset to
+its command. It is the classic blind peg-in-hole search, triggered by the ESC's own stall.
 
 Pure: no clock, no I/O; time and the ESC's estimate are arguments.
 """
@@ -27,7 +31,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
-_X, _Y, _Z = 0, 1, 2  # theta: x and z lateral, y the insertion axis
+_X, _Y, _Z, _TWIST = 0, 1, 2, 4  # theta: x and z lateral, y the insertion axis, beta about it
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,8 @@ class SearchConfig:
     pitch_m: float = 0.0005  # between the spiral's turns: under a tip's width
     speed_m_s: float = 0.0003  # along the spiral: the ESC needs ~1 s over a hole to engage
     max_radius_m: float = 0.0035  # covers the paper's 2.5 mm perturbations and some drift
+    twist_range_rad: float = math.radians(12.0)  # covers the paper's 10 deg and some drift
+    twist_speed_rad_s: float = math.radians(0.5)  # ~8 s across a keyway's +-2 deg of play
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -47,6 +53,17 @@ class SearchConfig:
                 raise ValueError(f"SearchConfig.{item.name} must be finite and > 0, got {value}")
         if self.pitch_m > self.max_radius_m:
             raise ValueError("SearchConfig.pitch_m must not exceed max_radius_m")
+
+
+def twist_offset_rad(elapsed_s: float, range_rad: float, speed_rad_s: float) -> float:
+    """The twist sweep ``elapsed_s`` after it began: 0 -> +range -> -range -> 0 at
+    ``speed_rad_s``, a triangle wave (continuous); 0 after its ``4 range / speed``."""
+    s = speed_rad_s * elapsed_s
+    if s >= 4.0 * range_rad:
+        return 0.0
+    if s <= range_rad:
+        return s
+    return 2.0 * range_rad - s if s <= 3.0 * range_rad else s - 4.0 * range_rad
 
 
 def spiral_offset_m(arc_m: float, pitch_m: float, max_radius_m: float) -> tuple[float, float]:
@@ -81,7 +98,7 @@ class SpiralSearch:
         return self._search_start_s is not None
 
     def offset(self, t_s: float, theta_hat: NDArray) -> NDArray:
-        """The lateral offset (6,) to add to the ESC's command at ``t_s``, given its estimate.
+        """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate.
 
         Times must not decrease.
         """
@@ -112,11 +129,18 @@ class SpiralSearch:
             self.searches += 1
 
     def _searched(self, t_s: float) -> NDArray:
+        """The kept offset plus the search's path: a twist sweep, then a spiral, repeated."""
         assert self._search_start_s is not None
         c = self.config
-        arc_m = c.speed_m_s * (t_s - self._search_start_s)
-        dx, dz = spiral_offset_m(arc_m, c.pitch_m, c.max_radius_m)
+        sweep_s = 4.0 * c.twist_range_rad / c.twist_speed_rad_s
+        spiral_s = 2.0 * c.max_radius_m**2 / (2.0 * c.pitch_m / (2.0 * math.pi)) / c.speed_m_s
+        elapsed_s = math.fmod(t_s - self._search_start_s, sweep_s + spiral_s)
         offset = self._offset.copy()
-        offset[_X] += dx
-        offset[_Z] += dz
+        if elapsed_s < sweep_s:
+            offset[_TWIST] += twist_offset_rad(elapsed_s, c.twist_range_rad, c.twist_speed_rad_s)
+        else:
+            arc_m = c.speed_m_s * (elapsed_s - sweep_s)
+            dx, dz = spiral_offset_m(arc_m, c.pitch_m, c.max_radius_m)
+            offset[_X] += dx
+            offset[_Z] += dz
         return offset

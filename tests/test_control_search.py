@@ -1,4 +1,4 @@
-"""The spiral search on a stall: its path, its trigger and its end, and the loop it joins."""
+"""The search on a stall: its paths (twist sweep, spiral), trigger and end, and its loop."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_
 
 from control.insertion import InsertionConfig, run_insertion
 from control.safety import StopReason
-from control.search import SearchConfig, SpiralSearch, spiral_offset_m
+from control.search import SearchConfig, SpiralSearch, spiral_offset_m, twist_offset_rad
 
 PITCH_M, RADIUS_M = 0.0005, 0.0035
 
@@ -54,16 +54,23 @@ def test_no_search_while_the_insertion_advances():
     assert not offsets.any() and search.searches == 0
 
 
-def test_a_stall_starts_a_slow_spiral_and_progress_ends_it():
+def test_a_stall_starts_a_slow_twist_sweep_then_a_spiral_and_progress_ends_it():
     config = SearchConfig()
     search = SpiralSearch(config)
     dt = 1 / 15
-    t = np.arange(0.0, 60.0, dt)
+    sweep_s = 4 * config.twist_range_rad / config.twist_speed_rad_s
+    t = np.arange(0.0, config.stall_window_s + sweep_s + 60.0, dt)
     offsets = _feed(search, t, np.full(t.size, 0.0004))  # stalled from the start
-    moving = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 2]) > 0)
     assert search.searching and search.searches == 1
-    assert t[moving[0]] == pytest.approx(config.stall_window_s, abs=1.5)
-    assert not offsets[:, [1, 3, 4, 5]].any()  # lateral only
+    twisting = np.flatnonzero(offsets[:, 4] != 0)
+    assert t[twisting[0]] == pytest.approx(config.stall_window_s, abs=1.5)
+    assert np.abs(offsets[:, 4]).max() == pytest.approx(config.twist_range_rad, rel=1e-3)
+    assert np.abs(np.diff(offsets[:, 4])).max() <= 1.001 * config.twist_speed_rad_s * dt
+    lateral = np.hypot(offsets[:, 0], offsets[:, 2])
+    moving = np.flatnonzero(lateral > 0)
+    assert t[moving[0]] > t[twisting[-1]]  # the spiral follows the sweep ...
+    assert offsets[moving[0] - 1, 4] == pytest.approx(0.0, abs=1e-3)  # ... back at no twist
+    assert not offsets[:, [1, 3, 5]].any()
     steps = np.hypot(*np.diff(offsets[:, [0, 2]], axis=0).T)
     assert steps[moving[30] :].max() <= 1.05 * config.speed_m_s * dt  # slow, after its first turn
     # the tip drops in: the insertion estimate advances, and the offset stays where it was
@@ -74,6 +81,16 @@ def test_a_stall_starts_a_slow_spiral_and_progress_ends_it():
     held = after[np.flatnonzero(ys > 0.0004 + config.progress_m)[0] :]
     np.testing.assert_array_equal(held, held[:1].repeat(len(held), axis=0))
     assert np.hypot(held[0, 0], held[0, 2]) > 0
+
+
+def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
+    r, v = math.radians(12), math.radians(0.5)
+    assert twist_offset_rad(0.0, r, v) == 0.0
+    assert twist_offset_rad(r / v, r, v) == pytest.approx(r)
+    assert twist_offset_rad(3 * r / v, r, v) == pytest.approx(-r)
+    assert twist_offset_rad(4 * r / v, r, v) == 0.0 == twist_offset_rad(10 * r / v, r, v)
+    path = np.array([twist_offset_rad(t, r, v) for t in np.linspace(0, 4 * r / v, 5000)])
+    assert np.abs(np.diff(path)).max() <= 1.001 * v * (4 * r / v) / 4999
 
 
 @pytest.mark.parametrize(
@@ -91,7 +108,7 @@ def _run_on_flat_face(search: SearchConfig | None):
     # the tip from there
     world = HoleWorld(x_hole_m=0.002, chamfer_m=0.0005, seed=2)
     arm, tactile = FakeArm(world), FakeTactile(world)
-    config = InsertionConfig(depth_m=world.depth_m, timeout_s=400.0, search=search)
+    config = InsertionConfig(depth_m=world.depth_m, timeout_s=500.0, search=search)
     with arm, tactile:
         result = run_insertion(arm, tactile, config, task_frame(), strain_factory=DecodingStrain)
     return result, world, arm
