@@ -275,6 +275,11 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
                 f"in {quiet} of {len(strained)} trials it never left the "
                 f"{STRAIN_DEAD_BAND_PX:g} px dead band, so there the ESC climbed on depth alone."
                 if quiet else f"it left the {STRAIN_DEAD_BAND_PX:g} px dead band in every trial."))
+    searched = sum(r["controller"] == "esc-search" for r in rows)
+    if searched:
+        notes.append(f"{searched} trials ran esc-search: the paper's ESC with our search on a "
+                     "stall (a twist sweep, then a lateral spiral; control.search), which the "
+                     "paper does not have. The paper's numbers beside them are its plain ESC's.")
     timeouts = [r for r in rows if r["stop_reason"] == TIMEOUT]
     if timeouts:
         limit = sorted({r["max_time_s"] for r in timeouts})
