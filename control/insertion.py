@@ -265,7 +265,7 @@ def run_insertion(
                     esc.update(t_pending_s, value)
                 desired = esc.command(t_s)
                 if search is not None:
-                    desired += search.offset(t_s, esc.theta_hat)
+                    desired += search.offset(t_s, esc.theta_hat, seen.strain_px)
                 verdict = guarded.servo(desired, seen.strain_px, seen.age_s)
                 if verdict.allowed:
                     command, clamped = verdict.theta, verdict.clamped

@@ -16,6 +16,8 @@ of the twist, +-12 deg around where it stalled, then an Archimedean spiral of th
 position, out to 3.5 mm and back, and so on; each slowly enough for the ESC to push the tip
 in once it is aligned with the opening (there nothing resists, so the estimate advances again
 at about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept.
+Strain ends it for good: a key already in its keyway, stalled on a pin, must not be turned
+or dragged (the strain abort would stop the run).
 The ESC itself is unchanged and keeps running throughout; the search only adds the offset to
 its command. It is the classic blind peg-in-hole search, triggered by the ESC's own stall.
 
@@ -45,6 +47,7 @@ class SearchConfig:
     max_radius_m: float = 0.0035  # covers the paper's 2.5 mm perturbations and some drift
     twist_range_rad: float = math.radians(12.0)  # covers the paper's 10 deg and some drift
     twist_speed_rad_s: float = math.radians(0.5)  # ~8 s across a keyway's +-2 deg of play
+    contact_px: float = 6.0  # strain that ends searching: twice the dead band
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -83,36 +86,57 @@ def spiral_offset_m(arc_m: float, pitch_m: float, max_radius_m: float) -> tuple[
 
 
 class SpiralSearch:
-    """Stall watch and spiral: feed it each ESC estimate, add its offset to the command."""
+    """Stall watch and search path: feed it each ESC estimate and strain, add its offset to
+    the command.
+
+    The path has its own clock, which runs while a stall lasts; progress ends the search,
+    and the offset reached becomes the centre of any later search, whose path starts afresh.
+    A stall does not count while the strain is above ``contact_px``. Strain above it
+    during a search means the tip presses on something it is already engaged with (a key in
+    its keyway, stalled on a pin, that the sweep turns): the offset returns to the centre and
+    no search starts again, so the ESC goes on as the paper's.
+    """
 
     def __init__(self, config: SearchConfig) -> None:
         self.config = config
-        self._offset = np.zeros(6)  # kept after a search, the centre of the next one
+        self._centre = np.zeros(6)  # where the path is laid around
+        self._path_s = 0.0  # the path's clock: how far along it the offset is
         self._history: deque[tuple[float, float]] = deque()  # (t_s, theta_hat y) of the window
-        self._search_start_s: float | None = None
+        self._t_prev_s: float | None = None  # last sample while searching
         self._stall_y_m = 0.0
-        self.searches = 0  # how many searches have started
+        self._disabled = False  # a contact ended the search for good
+        self.searches = 0  # how many stalls have started a search
 
     @property
     def searching(self) -> bool:
-        return self._search_start_s is not None
+        return self._t_prev_s is not None
 
-    def offset(self, t_s: float, theta_hat: NDArray) -> NDArray:
-        """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate.
-
-        Times must not decrease.
-        """
+    def offset(self, t_s: float, theta_hat: NDArray, strain_px: float) -> NDArray:
+        """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate and the
+        strain just measured. Times must not decrease."""
         y_m = float(theta_hat[_Y])
-        if self._search_start_s is None:
-            self._watch(t_s, y_m)
-        if self._search_start_s is None:
-            return self._offset.copy()
-        if y_m > self._stall_y_m + self.config.progress_m:  # engaged: keep where it is
-            self._offset = self._searched(t_s)
-            self._search_start_s = None
-            self._history.clear()
-            return self._offset.copy()
-        return self._searched(t_s)
+        if self._disabled:
+            return self._centre.copy()
+        if self._t_prev_s is None:
+            if strain_px > self.config.contact_px:
+                self._history.clear()  # a stall while pressing on something is no hover
+            else:
+                self._watch(t_s, y_m)
+        elif y_m > self._stall_y_m + self.config.progress_m:  # engaged: keep where it is
+            self._centre, self._path_s = self._along_path(), 0.0
+            self._stop()
+        elif strain_px > self.config.contact_px:  # touching: back to the centre, and done
+            self._path_s = 0.0
+            self._stop()
+            self._disabled = True
+        else:
+            self._path_s += t_s - self._t_prev_s
+            self._t_prev_s = t_s
+        return self._along_path()
+
+    def _stop(self) -> None:
+        self._t_prev_s = None
+        self._history.clear()
 
     def _watch(self, t_s: float, y_m: float) -> None:
         history = self._history
@@ -124,18 +148,17 @@ class SpiralSearch:
             return  # not yet a full window
         ys = [y for _, y in history]
         if max(ys) - ys[0] < self.config.progress_m:
-            self._search_start_s = t_s
+            self._t_prev_s = t_s
             self._stall_y_m = max(ys)
             self.searches += 1
 
-    def _searched(self, t_s: float) -> NDArray:
-        """The kept offset plus the search's path: a twist sweep, then a spiral, repeated."""
-        assert self._search_start_s is not None
+    def _along_path(self) -> NDArray:
+        """The centre plus the path at its clock: a twist sweep, then a spiral, repeated."""
         c = self.config
         sweep_s = 4.0 * c.twist_range_rad / c.twist_speed_rad_s
         spiral_s = 2.0 * c.max_radius_m**2 / (2.0 * c.pitch_m / (2.0 * math.pi)) / c.speed_m_s
-        elapsed_s = math.fmod(t_s - self._search_start_s, sweep_s + spiral_s)
-        offset = self._offset.copy()
+        elapsed_s = math.fmod(self._path_s, sweep_s + spiral_s)
+        offset = self._centre.copy()
         if elapsed_s < sweep_s:
             offset[_TWIST] += twist_offset_rad(elapsed_s, c.twist_range_rad, c.twist_speed_rad_s)
         else:

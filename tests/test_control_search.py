@@ -40,11 +40,12 @@ def test_the_spiral_turns_are_one_pitch_apart():
         assert x == pytest.approx(n * PITCH_M, rel=1e-9) and abs(z) < 1e-12
 
 
-def _feed(search, times_s, ys_m):
+def _feed(search, times_s, ys_m, strain_px=0.0):
     """The offsets for estimates that have the insertion axis at ``ys_m`` and nothing else."""
     thetas = np.zeros((len(ys_m), 6))
     thetas[:, 1] = ys_m
-    return np.array([search.offset(t, theta) for t, theta in zip(times_s, thetas, strict=True)])
+    return np.array([search.offset(t, theta, strain_px) for t, theta in zip(times_s, thetas,
+                                                                            strict=True)])
 
 
 def test_no_search_while_the_insertion_advances():
@@ -83,6 +84,21 @@ def test_a_stall_starts_a_slow_twist_sweep_then_a_spiral_and_progress_ends_it():
     assert np.hypot(held[0, 0], held[0, 2]) > 0
 
 
+def test_contact_returns_to_the_centre_and_ends_the_search_for_good():
+    config = SearchConfig()
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t = np.arange(0.0, config.stall_window_s + 10.0, dt)
+    before = _feed(search, t, np.full(t.size, 0.0004))  # stalled: 10 s into the sweep
+    assert search.searching and before[-1, 4] > 0
+    t2 = t[-1] + dt * np.arange(1, 30)  # pressing on something: a key already in its keyway
+    pressed = _feed(search, t2, np.full(t2.size, 0.0004), strain_px=config.contact_px + 1)
+    assert not search.searching and not pressed.any()  # back where the search began
+    t3 = t2[-1] + dt * np.arange(1, 900)  # free and stalled again: the ESC alone goes on
+    after = _feed(search, t3, np.full(t3.size, 0.0004))
+    assert search.searches == 1 and not after.any()
+
+
 def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
     r, v = math.radians(12), math.radians(0.5)
     assert twist_offset_rad(0.0, r, v) == 0.0
@@ -106,7 +122,7 @@ def test_config_validation_names_the_field(name, value):
 def _run_on_flat_face(search: SearchConfig | None):
     # a flat face around a hole with a narrow chamfer, the start 2 mm off: nothing funnels
     # the tip from there
-    world = HoleWorld(x_hole_m=0.002, chamfer_m=0.0005, seed=2)
+    world = HoleWorld(x_hole_m=0.002, clearance_m=0.0005, chamfer_m=0.0005, seed=2)
     arm, tactile = FakeArm(world), FakeTactile(world)
     config = InsertionConfig(depth_m=world.depth_m, timeout_s=500.0, search=search)
     with arm, tactile:
