@@ -55,9 +55,14 @@ def _strain_figures(replayed: NDArray, logged: NDArray) -> dict[str, object]:
 
 
 def _replay_vision(recording: Recording, estimator_name: str) -> dict[str, float] | None:
-    """The recorded camera frame through segmentation and pose estimation, vs the log."""
-    from control.frames import invert, matrix_to_rotvec
+    """The recorded camera frame through segmentation and pose estimation, vs the log.
+
+    Compared at the opening and symmetry-aware (``perception.metrics.pose_error``): an
+    estimate of a twin opening (00346's two holes) is the same assembly. Open3D's RANSAC is
+    multi-threaded, so a busy machine may draw the other twin from the same frame.
+    """
     from models.catalogue import get_object
+    from perception.metrics import pose_error
     from perception.pose import make_estimator
     from perception.segmentation import DepthSegmenter
 
@@ -76,11 +81,8 @@ def _replay_vision(recording: Recording, estimator_name: str) -> dict[str, float
     mask = DepthSegmenter().segment(frame, None if prompt is None else tuple(prompt))
     estimate = make_estimator(estimator_name).estimate(frame, mask, obj)
     T_logged = np.asarray(logged[-1]["T_cam_target"], dtype=float)
-    difference = invert(T_logged) @ estimate.T_cam_obj
-    return {
-        "te_mm_vs_logged": float(np.linalg.norm(difference[:3, 3]) * 1e3),
-        "re_deg_vs_logged": float(np.degrees(np.linalg.norm(matrix_to_rotvec(difference[:3, :3])))),
-    }
+    error = pose_error(estimate.T_cam_obj, T_logged, obj.T_target_opening, obj.symmetry)
+    return {"te_mm_vs_logged": error.te_m * 1e3, "re_deg_vs_logged": error.re_deg}
 
 
 def replay_recording(path: Path, estimator_name: str) -> tuple[dict[str, object], NDArray, NDArray]:
