@@ -322,6 +322,9 @@ def build_scene(
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.iterations = contact.solver_iterations
+    # one moving tree (tool, finger, held part; a lock's pins join it only through contact):
+    # island discovery found nothing to split and cost ~5% of a step (same trajectories)
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
     spec.option.gravity = [0.0, 0.0, -config.gravity_m_s2]
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
     spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE_PX
@@ -350,10 +353,12 @@ def build_scene(
         _add_mesh_geom(spec, target, f"target_{i}", piece, np.eye(4), PIECE_RGBA, contact)
     _add_spring_pins(target, obj.spring_pins, contact)
     for i in range(len(obj.spring_pins)):
-        # a pin rides its slide joint: contacts with its own chamber only cost narrow phase
-        # (MuJoCo filters parent-child pairs only when the parent moves)
-        exclude = spec.add_exclude()
-        exclude.bodyname1, exclude.bodyname2 = TARGET_BODY, f"pin_{i}"
+        # a pin rides its slide joint inside the lock: contacts with its own chamber, or with
+        # the table the lock stands on, only cost narrow phase (MuJoCo filters parent-child
+        # pairs only when the parent moves)
+        for other in (TARGET_BODY, "world"):
+            exclude = spec.add_exclude()
+            exclude.bodyname1, exclude.bodyname2 = other, f"pin_{i}"
 
     tool = spec.worldbody.add_body()
     tool.name = TOOL_BODY

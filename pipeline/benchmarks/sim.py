@@ -11,9 +11,11 @@ way in along a wall), then wiggled with the paper's dither (0.2 / 0.5 / 0.2 mm a
 (15 Hz) is rendered by ``SimGelSight`` and tracked by ``tactile.strain.StrainEstimator``, as
 in the insertion loop.
 
-- ``realtime_factor_*``: simulated seconds / wall seconds of that loop (target: >= 20); the
-  ground truth read each frame for ``max_penetration_mm_*`` is left out of the wall time, as
-  the insertion loop has no such read.
+- ``realtime_factor_*``: simulated seconds / wall seconds of that loop (target: >= 20), the
+  median of ``--repeats`` runs from a fresh world each (this machine's speed wanders by up to
+  a third from one second to the next; one run's figure said more about its neighbours than
+  about the code); the ground truth read each frame for ``max_penetration_mm_*`` is left out
+  of the wall time, as the insertion loop has no such read.
 - ``physics_only_realtime_factor_*``: the same motion without tactile frames (the named
   baseline: what the physics alone allows).
 - ``gel_read_ms_median_*`` (physics up to the next frame + rendering it) and
@@ -35,7 +37,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from control.frames import matrix_to_ur_pose
-from models.catalogue import get_object
+from models.catalogue import InsertionObject, get_object
 from models.sim_arm import SimArm
 from models.sim_camera import SimRgbdCamera
 from models.sim_gelsight import SimGelSight, SimGelSightConfig
@@ -62,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sim-seconds", type=float, default=8.0, help="simulated seconds of wiggling per object"
     )
     parser.add_argument("--rgbd-frames", type=int, default=10, help="RGB-D frames to time")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="runs per figure, the median reported (default 5)"
+    )
 
 
 def wiggle_pose(T_world_opening: NDArray, depth_m: float, t_s: float) -> NDArray:
@@ -161,16 +166,26 @@ def time_rgbd(world: SimWorld, n_frames: int) -> float:
     return float(np.median(times_ms))
 
 
+def median_run(
+    obj: InsertionObject, sim_seconds: float, repeats: int, *, tactile: bool
+) -> dict[str, float]:
+    """``time_wiggling`` ``repeats`` times, each from a fresh world: the figures of the run
+    with the median realtime factor (the runs are identical but for the machine's speed)."""
+    runs = [time_wiggling(SimWorld(obj), sim_seconds, tactile=tactile) for _ in range(repeats)]
+    runs.sort(key=lambda figures: figures["realtime_factor"])
+    return runs[len(runs) // 2]
+
+
 def run(args: argparse.Namespace) -> dict:
-    if not args.sim_seconds > 0 or args.rgbd_frames < 1:
-        raise ValueError("--sim-seconds must be > 0 and --rgbd-frames >= 1")
+    if not args.sim_seconds > 0 or args.rgbd_frames < 1 or args.repeats < 1:
+        raise ValueError("--sim-seconds must be > 0, --rgbd-frames and --repeats >= 1")
     cv2.setNumThreads(1)
     figures: dict[str, object] = {}
     for key, object_id in (("lock", args.lock), ("automate", args.automate)):
         obj = get_object(object_id, assets_dir=args.assets)
         log.info("%s: %s (%s)", key, obj.name, obj.geometry_source)
-        tactile = time_wiggling(SimWorld(obj), args.sim_seconds, tactile=True)
-        physics = time_wiggling(SimWorld(obj), args.sim_seconds, tactile=False)
+        tactile = median_run(obj, args.sim_seconds, args.repeats, tactile=True)
+        physics = median_run(obj, args.sim_seconds, args.repeats, tactile=False)
         figures[f"realtime_factor_{key}"] = tactile["realtime_factor"]
         figures[f"physics_only_realtime_factor_{key}"] = physics["realtime_factor"]
         figures[f"gel_read_ms_median_{key}"] = tactile["gel_read_ms_median"]
@@ -178,6 +193,7 @@ def run(args: argparse.Namespace) -> dict:
         figures[f"max_strain_px_{key}"] = tactile["max_strain_px"]
         figures[f"max_penetration_mm_{key}"] = tactile["max_penetration_mm"]
         figures[f"object_{key}"] = f"{object_id} ({obj.geometry_source})"
+    figures["repeats"] = args.repeats
     figures["rgbd_ms_median"] = time_rgbd(SimWorld(get_object(args.lock)), args.rgbd_frames)
     figures["target_realtime_factor"] = TARGET_REALTIME_FACTOR
     figures["target_rgbd_ms"] = TARGET_RGBD_MS
