@@ -124,6 +124,12 @@ class ExtremumSeekingController:
         """The modulated parameters theta(t_s) = theta_hat + b sin(2 pi f t_s); no state change."""
         return self._theta_hat + self.config.b * np.sin(self._omega * t_s)
 
+    def clip(self, lower: NDArray, upper: NDArray) -> None:
+        """Keep theta_hat within [lower, upper] (6,) each: projected gradient ascent. An
+        estimate the gradient pushes against a bound stays on it, rather than winding up
+        beyond it and taking as long to come back."""
+        np.clip(self._theta_hat, lower, upper, out=self._theta_hat)
+
     def update(self, t_s: float, objective: float) -> NDArray:
         """Feed the objective measured after the command for ``t_s``; returns theta_hat.
 

@@ -229,8 +229,8 @@ def run_insertion(
     ``task_frame`` has theta = 0 at the start pose and +y along the insertion. ``callback``
     sees every iteration and stops the run by returning False. Aborts that leave the object
     pressed (strain, following error, lost tracking) back off ``config.back_off_m``.
-    With ``config.search``, a stalled ESC's command gets the spiral's lateral offset
-    (``control.search``).
+    With ``config.search``, a stalled ESC's command gets the spiral's lateral offset, and
+    the lateral travel of both is bounded (``control.search``).
     """
     guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
     esc = ExtremumSeekingController(config.esc)
@@ -263,9 +263,12 @@ def run_insertion(
             else:
                 if t_pending_s is not None:
                     esc.update(t_pending_s, value)
-                desired = esc.command(t_s)
-                if search is not None:
-                    desired += search.offset(t_s, esc.theta_hat, seen.strain_px)
+                if search is None:
+                    desired = esc.command(t_s)
+                else:
+                    offset = search.offset(t_s, esc.theta_hat, seen.strain_px)
+                    esc.clip(*search.estimate_bounds(offset))
+                    desired = esc.command(t_s) + offset
                 verdict = guarded.servo(desired, seen.strain_px, seen.age_s)
                 if verdict.allowed:
                     command, clamped = verdict.theta, verdict.clamped

@@ -18,6 +18,12 @@ in once it is aligned with the opening (there nothing resists, so the estimate a
 at about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept.
 Strain ends it for good: a key already in its keyway, stalled on a pin, must not be turned
 or dragged (the strain abort would stop the run).
+
+The lateral travel is bounded, search and ESC together, to ``max_travel_m`` from the start
+(:meth:`SpiralSearch.estimate_bounds`): a search that has moved the tip onto a face sloping
+away from the opening (L2's raised keyhole) leaves the ESC to follow the slope, and
+unbounded it followed it over the lock's edge, where the tip sank beside the lock to full
+"depth" and the run reported a false success.
 The ESC itself is unchanged and keeps running throughout; the search only adds the offset to
 its command. It is the classic blind peg-in-hole search, triggered by the ESC's own stall.
 
@@ -48,6 +54,7 @@ class SearchConfig:
     twist_range_rad: float = math.radians(12.0)  # covers the paper's 10 deg and some drift
     twist_speed_rad_s: float = math.radians(0.5)  # ~8 s across a keyway's +-2 deg of play
     contact_px: float = 6.0  # strain that ends searching: twice the dead band
+    max_travel_m: float = 0.0045  # lateral (x, z) reach from the start: the spiral and 1 mm
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -56,6 +63,8 @@ class SearchConfig:
                 raise ValueError(f"SearchConfig.{item.name} must be finite and > 0, got {value}")
         if self.pitch_m > self.max_radius_m:
             raise ValueError("SearchConfig.pitch_m must not exceed max_radius_m")
+        if self.max_travel_m < self.max_radius_m:
+            raise ValueError("SearchConfig.max_travel_m must be at least max_radius_m")
 
 
 def twist_offset_rad(elapsed_s: float, range_rad: float, speed_rad_s: float) -> float:
@@ -133,6 +142,15 @@ class SpiralSearch:
             self._path_s += t_s - self._t_prev_s
             self._t_prev_s = t_s
         return self._along_path()
+
+    def estimate_bounds(self, offset: NDArray) -> tuple[NDArray, NDArray]:
+        """(lower, upper) (6,) for the ESC's estimate, so that the estimate plus ``offset``
+        stays within ``max_travel_m`` of the start in x and z; the other axes are free."""
+        lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
+        lateral = [_X, _Z]
+        lower[lateral] = -self.config.max_travel_m - offset[lateral]
+        upper[lateral] = self.config.max_travel_m - offset[lateral]
+        return lower, upper
 
     def _stop(self) -> None:
         self._t_prev_s = None

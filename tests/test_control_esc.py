@@ -129,6 +129,21 @@ def test_demodulated_gradient_sign_per_axis(axis, sign):
     assert np.sign(esc.theta_hat[axis]) == -sign
 
 
+def test_a_clipped_estimate_rests_on_its_bound_and_leaves_it_when_the_slope_turns():
+    esc = ExtremumSeekingController(EscConfig.paper())
+    lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
+    upper[0] = 0.001
+    times_s = np.arange(0, 40 * 12) / 12.0
+    for t_s in times_s:  # downhill toward +x without end
+        esc.update(t_s, -1000.0 * float(esc.command(t_s)[0]))
+        esc.clip(lower, upper)
+    assert esc.theta_hat[0] == pytest.approx(0.001)  # on the bound, not wound up beyond it
+    for t_s in times_s[-1] + times_s[1:60]:  # the slope turns: it leaves the bound at once
+        esc.update(t_s, 1000.0 * float(esc.command(t_s)[0]))
+        esc.clip(lower, upper)
+    assert esc.theta_hat[0] < 0.001 - 1e-4
+
+
 def test_warmup_holds_theta_hat_for_two_seconds():
     esc = ExtremumSeekingController(EscConfig.paper())
     times_s = 5.0 + np.arange(0, 48) / 12.0  # starts at 5 s: warm-up counts from the first sample

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -112,7 +113,7 @@ def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
 @pytest.mark.parametrize(
     ("name", "value"),
     [("stall_window_s", 0.0), ("progress_m", -1e-4), ("pitch_m", math.nan), ("speed_m_s", 0.0),
-     ("pitch_m", 0.01)],
+     ("pitch_m", 0.01), ("max_travel_m", 0.003)],
 )  # fmt: skip
 def test_config_validation_names_the_field(name, value):
     with pytest.raises(ValueError, match=name):
@@ -142,3 +143,55 @@ def test_the_search_finds_the_hole_off_a_flat_face_and_the_arm_stops():
     assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
     assert result.strain_px.max() < 15.0
     assert arm.calls[-1] == "stop"
+
+
+@dataclass
+class SlopingAwayWorld(HoleWorld):
+    """L2's raised keyhole in one dimension: past its chamfer the face falls away from the
+    hole, and ``edge_m`` from the hole the lock ends; beyond it the tip sinks beside the lock,
+    as deep as the hole (a false success only ground truth sees)."""
+
+    slope: float = 0.3
+    edge_m: float = 0.008
+
+    def surface_y_m(self, x_m: float) -> float:
+        error_m = abs(x_m - self.x_hole_m)
+        if error_m > self.edge_m:
+            return 2 * self.depth_m
+        slope_y_m = self.slope * (error_m - self.clearance_m - self.chamfer_m)
+        return max(super().surface_y_m(x_m), slope_y_m)
+
+
+def _run_on_sloping_face(search: SearchConfig):
+    world = SlopingAwayWorld(x_hole_m=0.002, clearance_m=0.0005, chamfer_m=0.0005, seed=2,
+                             depth_m=0.01)  # fmt: skip
+    arm, tactile = FakeArm(world), FakeTactile(world)
+    config = InsertionConfig(depth_m=world.depth_m, timeout_s=600.0, search=search)
+    with arm, tactile:
+        result = run_insertion(arm, tactile, config, task_frame(), strain_factory=DecodingStrain)
+    return result, world
+
+
+def test_unbounded_the_search_follows_a_face_that_slopes_away_over_the_lock_edge():
+    result, world = _run_on_sloping_face(SearchConfig(max_travel_m=1.0))
+    assert result.reason is StopReason.SUCCESS  # the controller is fooled ...
+    assert abs(world.theta_tip[0] - world.x_hole_m) > world.edge_m  # ... beside the lock
+
+
+def test_the_lateral_travel_is_bounded_so_the_tip_stays_on_the_lock():
+    config = SearchConfig()
+    result, world = _run_on_sloping_face(config)
+    assert result.reason is not StopReason.SUCCESS
+    assert abs(world.theta_tip[0] - world.x_hole_m) < world.edge_m
+    dither_m = InsertionConfig(depth_m=0.01).esc.b[0]
+    reach_m = np.nanmax(np.abs(result.theta_command[:, [0, 2]]))
+    assert config.max_travel_m - dither_m <= reach_m <= config.max_travel_m + dither_m + 1e-9
+
+
+def test_the_bounds_keep_estimate_plus_offset_within_the_travel():
+    search = SpiralSearch(SearchConfig(max_travel_m=0.004))
+    offset = np.array([0.001, 0.0, -0.003, 0.0, 0.1, 0.0])
+    lower, upper = search.estimate_bounds(offset)
+    assert np.allclose((lower + offset)[[0, 2]], -0.004)
+    assert np.allclose((upper + offset)[[0, 2]], 0.004)
+    assert np.isinf(lower[[1, 3, 4, 5]]).all() and np.isinf(upper[[1, 3, 4, 5]]).all()
