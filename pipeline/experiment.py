@@ -6,6 +6,7 @@ Examples::
     estac-experiment vision --objects 00346 L4 --trials 2 --json
     estac-experiment one-axis --workers 2 --out experiments/one-axis
     estac-experiment cma --ray auto                       # the same trials on a Ray cluster
+    estac-experiment paper --workers 2                    # the full protocol, about 2 h
 
 Every trial is seeded from (preset, object, start, trial index), so a rerun repeats it. Each
 finished trial is appended to ``<out>/trials.csv`` at once; a rerun skips the trials already
@@ -13,6 +14,10 @@ there (key: preset, object, chamfer, start, trial index, controller), so an inte
 continues where it stopped. Then ``tables.md`` (the paper's layout, our numbers beside the
 paper's), ``success_vs_perturbation.png`` and ``insertion_times.png`` are written from every
 trial of the request found in the CSV.
+
+``paper`` runs the paper's whole protocol, one preset after another (``PROTOCOL``), each into
+its own folder under ``--out``; ``--controller`` there replaces the ESC of the ESC presets and
+leaves the CMA-ES baseline as it is.
 """
 
 from __future__ import annotations
@@ -103,6 +108,12 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
     Preset("smoke", "CI: 00296 vision-initialised and L4 aligned, 60 s each",
            ("00296", "L4"), ("vision",), 1, max_time_s=60.0, lock_inits=("aligned",)),
 )}
+
+
+# the paper's full protocol (450 ESC trials in its count, 96 CMA-ES): ``estac-experiment paper``
+PROTOCOL = ("one-axis", "random-6dof", "vision", "cma")
+PROTOCOL_NAME = "paper"
+PROTOCOL_TARGET_H = 2.0  # on 2 cores (the issue's target)
 
 
 def derive_seed(preset: str, object_id: str, init: str, trial: int) -> int:
@@ -389,8 +400,9 @@ def run_experiment(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    names = ", ".join(PRESETS)
+    names = ", ".join([*PRESETS, PROTOCOL_NAME])
     epilog = "presets:\n" + "\n".join(f"  {p.name:13s} {p.summary}" for p in PRESETS.values())
+    epilog += f"\n  {PROTOCOL_NAME:13s} the full protocol: {', '.join(PROTOCOL)}, in turn"
     parser = argparse.ArgumentParser(
         prog="estac-experiment", description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -430,16 +442,16 @@ def _objects(preset: Preset, args: argparse.Namespace) -> list[str]:
     return present
 
 
-def _request(args: argparse.Namespace) -> tuple[Preset, list[TrialJob]]:
-    preset = PRESETS.get(args.name)
-    if preset is None:
-        raise ValueError(f"unknown experiment {args.name!r}; valid names: {', '.join(PRESETS)}")
+def _request(args: argparse.Namespace, name: str) -> tuple[Preset, list[TrialJob]]:
+    preset = PRESETS[name]
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     trials = preset.trials if args.trials is None else args.trials
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
     controller = args.controller or preset.controller
+    if args.name == PROTOCOL_NAME and preset.controller == "cma":
+        controller = preset.controller  # the baseline stays the baseline
     if controller not in CONTROLLERS:
         choices = ", ".join(CONTROLLERS)
         raise ValueError(f"--controller must be one of {choices}, not {controller!r}")
@@ -453,11 +465,21 @@ def _request(args: argparse.Namespace) -> tuple[Preset, list[TrialJob]]:
                               assets)
 
 
-def _body(args: argparse.Namespace) -> int:
+def _preset_names(name: str) -> tuple[str, ...]:
+    if name == PROTOCOL_NAME:
+        return PROTOCOL
+    if name not in PRESETS:
+        valid = ", ".join([*PRESETS, PROTOCOL_NAME])
+        raise ValueError(f"unknown experiment {name!r}; valid names: {valid}")
+    return (name,)
+
+
+def _run_preset(
+    args: argparse.Namespace, preset: Preset, jobs: list[TrialJob], out_dir: Path
+) -> dict[str, object]:
+    """Run (or resume) one preset's trials, write its report; returns its summary."""
     from pipeline.experiment_report import summarise, write_report
 
-    preset, jobs = _request(args)
-    out_dir = args.out or Path("experiments") / preset.name
     csv_path = out_dir / CSV_NAME
     stats = run_experiment(jobs, csv_path, args.workers, args.ray)
     wanted = {job.key for job in jobs}
@@ -466,22 +488,48 @@ def _body(args: argparse.Namespace) -> int:
     summary = summarise(preset.name, rows, stats.run, stats.skipped, stats.wall_time_s,
                         len(jobs))
     summary["out"] = str(out_dir)
+    if not args.json:
+        _print_summary(args, summary, csv_path)
+    return summary
+
+
+def _print_summary(args: argparse.Namespace, summary: dict, csv_path: Path) -> None:
+    print(f"estac-experiment {summary['preset']}: {summary['n_run']} trials run, "
+          f"{summary['n_skipped']} kept from {csv_path}; tables in "
+          f"{Path(summary['out']) / 'tables.md'}")
+    for group in summary["groups"]:
+        time_text = ("-" if group["mean_insertion_time_s"] is None
+                     else f"{group['mean_insertion_time_s']:.0f} s")
+        print(f"  {group['object']:6s} chamfer {group['chamfer_mm']} {group['init']:18s} "
+              f"{group['controller']}: {group['successes']}/{group['n']} inserted, "
+              f"mean time {time_text}")
+    if summary["trials_per_hour"] is not None:
+        where = f"Ray at {args.ray}" if args.ray else f"{args.workers} workers"
+        print(f"  {summary['trials_per_hour']:.0f} trials/hour (wall "
+              f"{summary['wall_time_s']:.0f} s, {where}): the whole request would take "
+              f"{summary['projected_wall_h']:.1f} h")
+
+
+def _body(args: argparse.Namespace) -> int:
+    names = _preset_names(args.name)
+    requests = [_request(args, name) for name in names]  # every argument checked first
+    out_root = args.out or Path("experiments") / args.name
+    summaries = []
+    for preset, jobs in requests:
+        out_dir = out_root / preset.name if args.name == PROTOCOL_NAME else out_root
+        summaries.append(_run_preset(args, preset, jobs, out_dir))
+    if args.name != PROTOCOL_NAME:
+        if args.json:
+            print(json.dumps(summaries[0]))
+        return 0
+    wall_h = sum(float(s["wall_time_s"]) for s in summaries) / 3600.0
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps({"preset": PROTOCOL_NAME, "wall_time_h": wall_h,
+                          "target_wall_h": PROTOCOL_TARGET_H, "out": str(out_root),
+                          "presets": summaries}))
     else:
-        print(f"estac-experiment {preset.name}: {stats.run} trials run, {stats.skipped} kept "
-              f"from {csv_path}; tables in {out_dir / 'tables.md'}")
-        for group in summary["groups"]:
-            time_text = ("-" if group["mean_insertion_time_s"] is None
-                         else f"{group['mean_insertion_time_s']:.0f} s")
-            print(f"  {group['object']:6s} chamfer {group['chamfer_mm']} {group['init']:18s} "
-                  f"{group['controller']}: {group['successes']}/{group['n']} inserted, "
-                  f"mean time {time_text}")
-        if stats.trials_per_hour is not None:
-            where = f"Ray at {args.ray}" if args.ray else f"{args.workers} workers"
-            print(f"  {stats.trials_per_hour:.0f} trials/hour (wall {stats.wall_time_s:.0f} s, "
-                  f"{where}): the whole request would take "
-                  f"{len(jobs) / stats.trials_per_hour:.1f} h")
+        print(f"estac-experiment {PROTOCOL_NAME}: {', '.join(names)} in {wall_h:.2f} h of wall "
+              f"time this run (target {PROTOCOL_TARGET_H:g} h on 2 cores)")
     return 0
 
 

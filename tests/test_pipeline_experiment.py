@@ -223,7 +223,9 @@ def test_paper_results_spot_checks():
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [
-        (["sideways"], "valid names: one-axis, random-6dof, vision, cma, automate-100, smoke"),
+        (["sideways"], "valid names: one-axis, random-6dof, vision, cma, automate-100, smoke, "
+                       "paper"),
+        (["paper", "--trials", "0"], "--trials must be >= 1"),
         (["smoke", "--objects", "99999"], "valid ids"),
         (["smoke", "--workers", "0"], "--workers must be >= 1"),
         (["smoke", "--trials", "0"], "--trials must be >= 1"),
@@ -238,6 +240,35 @@ def test_bad_input_is_one_line_and_runs_nothing(capsys, tmp_path, argv, needle):
     assert len(err.splitlines()) == 1 and err.startswith("estac-experiment: error:")
     assert needle in err
     assert not (tmp_path / "out").exists()
+
+
+def test_paper_runs_the_whole_protocol_preset_by_preset(capsys, tmp_path, monkeypatch):
+    ran: list[TrialJob] = []
+
+    def fake_job(job: TrialJob) -> dict[str, str]:
+        ran.append(job)
+        return _row(preset=job.preset, object=job.object_id, chamfer_mm=f"{job.chamfer_mm:.3f}",
+                    init=job.init, trial=job.trial, controller=job.controller, wall_time_s=1.5,
+                    **{f"start_{axis}": 0.0 for axis in ("x_mm", "y_mm", "z_mm", "rx_deg",
+                                                         "ry_deg", "rz_deg")})
+
+    monkeypatch.setattr("pipeline.experiment.run_job", fake_job)
+    argv = ["paper", "--objects", "L4", "--trials", "1", "--controller", "esc-search",
+            "--workers", "1", "--out", str(tmp_path), "--json"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    names = [s["preset"] for s in summary["presets"]]
+    assert names == ["one-axis", "random-6dof", "vision", "cma"]
+    assert [s["n_run"] for s in summary["presets"]] == [20, 1, 1, 8]
+    assert {j.controller for j in ran if j.preset != "cma"} == {"esc-search"}
+    assert {j.controller for j in ran if j.preset == "cma"} == {"cma"}  # the baseline stays
+    for name in names:
+        assert (tmp_path / name / "trials.csv").is_file()
+        assert (tmp_path / name / "tables.md").is_file()
+    assert summary["target_wall_h"] == 2.0 and summary["wall_time_h"] >= 0.0
+    assert main(argv) == 0  # resumed: nothing left to run
+    again = json.loads(capsys.readouterr().out)
+    assert [s["n_run"] for s in again["presets"]] == [0, 0, 0, 0] and len(ran) == 30
 
 
 def test_smoke_preset_runs_once_and_resumes(capsys, tmp_path):
