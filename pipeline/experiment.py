@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import hashlib
 import importlib.util
 import json
@@ -45,8 +46,10 @@ from models.catalogue import (
     LOCK_IDS,
     PAPER_CHAMFER_MM,
     PAPER_IDS,
+    InsertionObject,
     automate_ids_present,
     find_assets_dir,
+    get_object,
     list_objects,
 )
 from models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
@@ -198,10 +201,16 @@ def _format(value: object) -> object:
     return value
 
 
+@functools.lru_cache(maxsize=2)
+def _trial_object(object_id: str, assets_dir: str | None, chamfer_mm: float) -> InsertionObject:
+    """The catalogue object, loaded once per worker for consecutive trials of it: building one
+    takes up to 6 s (00320's symmetry search), and nothing downstream modifies it."""
+    return get_object(object_id, assets_dir=assets_dir, chamfer_mm=chamfer_mm)
+
+
 def run_job(job: TrialJob) -> dict[str, object]:
     """Run one simulated trial and return its CSV row. A trial that raises a user-level
     error (perception failed, approach refused, ...) is a failed trial, not a failed run."""
-    from models.catalogue import get_object
     from pipeline.devices import build_sim_devices
     from pipeline.trial import InitSpec, TrialSpec, run_trial
 
@@ -214,7 +223,7 @@ def run_job(job: TrialJob) -> dict[str, object]:
     }
     wall_start = time.monotonic()
     try:
-        obj = get_object(job.object_id, assets_dir=job.assets_dir, chamfer_mm=job.chamfer_mm)
+        obj = _trial_object(job.object_id, job.assets_dir, job.chamfer_mm)
         init = InitSpec.parse(job.init.split())
         if init.mode == "random6dof":
             init = InitSpec("perturb", tuple(float(v) for v in theta))
