@@ -121,19 +121,21 @@ def servo_step(
     rotation_error = np.empty(3)
     mujoco.mju_subQuat(rotation_error, quat_target, quat)
     old_vel = vel.tolist()
+    px, py, pz = pos.tolist()
+    tx, ty, tz = pos_target.tolist()
     tau = config.tracking_time_constant_s
-    linear = _track(
-        (pos_target - pos).tolist(), old_vel[:3], config.max_speed_m_s,
+    vx, vy, vz = _track(
+        (tx - px, ty - py, tz - pz), old_vel[:3], config.max_speed_m_s,
         config.max_acceleration_m_s2, tau, dt_s,
     )  # fmt: skip
-    angular = _track(
+    angular = np.array(_track(
         rotation_error.tolist(), old_vel[3:], config.max_angular_speed_rad_s,
         config.max_angular_acceleration_rad_s2, tau, dt_s,
-    )  # fmt: skip
-    new_vel = np.array([*linear, *angular])
+    ))  # fmt: skip
     new_quat = np.array(quat, dtype=float)
-    mujoco.mju_quatIntegrate(new_quat, new_vel[3:], dt_s)
-    return pos + new_vel[:3] * dt_s, new_quat, new_vel
+    mujoco.mju_quatIntegrate(new_quat, angular, dt_s)
+    new_pos = np.array([px + vx * dt_s, py + vy * dt_s, pz + vz * dt_s])
+    return new_pos, new_quat, np.array([vx, vy, vz, *angular.tolist()])
 
 
 class SimWorld:
@@ -189,6 +191,9 @@ class SimWorld:
         self.T_tcp_pad = invert(obj.T_target_tip) @ self.grasp.T_held_pad
         self._T_pad_tcp = invert(self.T_tcp_pad)
         self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
+        self._control_period_s = self._substeps * float(self.model.opt.timestep)
+        # a live view of MuJoCo's counter: read every tick without a lookup
+        self._bad_qacc_warning = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self._tool_vel = np.zeros(6)
         self._tool_moving = False  # at rest on its target: no servo update needed
         self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
@@ -206,7 +211,7 @@ class SimWorld:
 
     @property
     def control_period_s(self) -> float:
-        return self._substeps * float(self.model.opt.timestep)
+        return self._control_period_s
 
     def advance_to(self, t_s: float) -> None:
         """Step the physics (tool updates every control period) until ``time_s >= t_s``."""
@@ -218,28 +223,25 @@ class SimWorld:
         self.advance_to(self.time_s + dt_s)
 
     def _control_tick(self) -> None:
-        m = self._tool_mocap
-        pos, quat = self.data.mocap_pos[m], self.data.mocap_quat[m]
+        data = self.data
         if self._tool_moving:
+            m = self._tool_mocap
             new_pos, new_quat, self._tool_vel = servo_step(
-                pos,
-                quat,
+                data.mocap_pos[m],
+                data.mocap_quat[m],
                 self._tool_vel,
                 self._target_pos,
                 self._target_quat,
-                self.control_period_s,
+                self._control_period_s,
                 self.servo_config,
             )
             if float(self._tool_vel @ self._tool_vel) < 1e-14:  # settled: snap and rest
                 self._tool_vel[:] = 0.0
                 self._tool_moving = False
                 new_pos, new_quat = self._target_pos, self._target_quat
-            self.data.mocap_pos[m], self.data.mocap_quat[m] = new_pos, new_quat
-        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
-        if (
-            not np.isfinite(self.data.qpos).all()
-            or self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        ):
+            data.mocap_pos[m], data.mocap_quat[m] = new_pos, new_quat
+        mujoco.mj_step(self.model, data, nstep=self._substeps)
+        if not np.isfinite(data.qpos).all() or self._bad_qacc_warning.number:
             raise RuntimeError(f"simulation of {self.obj.object_id} diverged at t={self.time_s}s")
         self._record_head_offset()
 
@@ -297,12 +299,16 @@ class SimWorld:
         self._history_count += 1
 
     def head_offset_at(self, t_s: float) -> NDArray:
-        """``T_pad_head`` at the latest recorded time <= ``t_s`` (the last ~4 s are kept)."""
-        times_s = self._history[:, 0]
-        earlier = np.flatnonzero(times_s <= t_s + 1e-9)
-        if earlier.size == 0:
-            raise ValueError(f"no head pose recorded at or before t={t_s}s (too old)")
-        return self._head_offset(self._history[earlier[np.argmax(times_s[earlier])], 1:])
+        """``T_pad_head`` at the latest recorded time <= ``t_s`` (the last ~8 s are kept).
+
+        Searched back from the newest row: a sensor asks for a time a few ticks old."""
+        latest_s = t_s + 1e-9
+        count = self._history_count
+        for age in range(min(count, HISTORY_LENGTH)):
+            row = self._history[(count - 1 - age) % HISTORY_LENGTH]
+            if row[0] <= latest_s:
+                return self._head_offset(row[1:])
+        raise ValueError(f"no head pose recorded at or before t={t_s}s (too old)")
 
     # --- ground truth, for judging only ----------------------------------------------------
     def ground_truth(self) -> GroundTruth:
