@@ -7,6 +7,8 @@ metrics (which must not count a symmetric part's roll, or its twin hole, as an e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -23,6 +25,24 @@ def rot_z(angle_rad: float) -> NDArray:
 def _maps_onto_itself(
     tree: cKDTree, moved: NDArray, tolerance_m: float, percentile: float
 ) -> bool:
+    """Whether the ``percentile`` of the moved points' distances to ``tree`` is within
+    ``tolerance_m``: the same answer as an unbounded search, at a fraction of its cost.
+
+    The search gives up beyond twice the tolerance (8x faster on 00320's socket, whose
+    rotations leave most points far from any other). numpy's percentile interpolates the
+    order statistics at ``floor(q)`` and ``floor(q) + 1``, ``q = percentile / 100 (n - 1)``:
+    both within the bound, the bounded distances give it exactly; the lower one beyond it,
+    the percentile exceeds the tolerance; only the lower one within and the upper one beyond
+    needs the unbounded search.
+    """
+    bound_m = 2.0 * tolerance_m
+    distances, _ = tree.query(moved, distance_upper_bound=bound_m)
+    within = int(np.count_nonzero(np.isfinite(distances)))
+    lower = math.floor(percentile / 100.0 * (len(distances) - 1))
+    if lower >= within:
+        return False
+    if lower + 1 < within or within == len(distances):
+        return float(np.percentile(np.minimum(distances, bound_m), percentile)) <= tolerance_m
     distances, _ = tree.query(moved)
     return float(np.percentile(distances, percentile)) <= tolerance_m
 

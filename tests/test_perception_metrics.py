@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from models.catalogue import Symmetry
-from models.symmetry import detect_symmetry, detect_twins
+from models.symmetry import _maps_onto_itself, detect_symmetry, detect_twins
 from perception.metrics import (
     add_m,
     add_or_adds_m,
@@ -118,6 +119,48 @@ def test_detect_symmetry_of_primitives():
     assert detect_symmetry(oblong, off_axis, 1.5e-3).order == 1
     notched = square[~((square[:, 0] > 0.006) & (np.abs(square[:, 1]) < 0.002))]  # a keyway
     assert detect_symmetry(notched, np.eye(4), 1.5e-3).order == 1
+
+
+def _moved_by(offsets_m: list[float]) -> tuple[cKDTree, np.ndarray]:
+    """Points 1 m apart and the same points moved by ``offsets_m`` (their distances to the
+    originals, which stay the nearest)."""
+    points = np.zeros((len(offsets_m), 3))
+    points[:, 0] = np.arange(len(offsets_m))
+    moved = points.copy()
+    moved[:, 1] = offsets_m
+    return cKDTree(points), moved
+
+
+@pytest.mark.parametrize(
+    ("upper_m", "lower_m", "expected"),
+    [
+        (1.0e-3, 0.8e-3, True),  # both order statistics within the search bound (2 mm)
+        (10e-3, 0.8e-3, False),  # the upper one beyond: the clipped search would say True
+        (2.5e-3, 0.0, True),  # the upper one beyond, the percentile still within tolerance
+        (10e-3, 5e-3, False),  # the lower one beyond
+    ],
+)
+def test_bounded_search_gives_the_exact_percentile_test(upper_m, lower_m, expected):
+    # 101 distances: 94 zeros, then lower_m, then 6 x upper_m; the 94.1th percentile
+    # interpolates between the 95th and 96th smallest (lower_m and upper_m) by 0.1
+    tree, moved = _moved_by([0.0] * 94 + [lower_m] + [upper_m] * 6)
+    exact = np.percentile(tree.query(moved)[0], 94.1) <= 1e-3
+    assert exact is np.bool_(expected)
+    assert _maps_onto_itself(tree, moved, 1e-3, 94.1) is expected
+
+
+def test_bounded_search_agrees_with_the_unbounded_one_on_random_clouds():
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        points = rng.uniform(-0.01, 0.01, (int(rng.integers(5, 300)), 3))
+        moved = points + rng.normal(0.0, rng.choice([1e-4, 5e-4, 1e-3, 3e-3]), points.shape)
+        tree = cKDTree(points)
+        exact_m = np.percentile(tree.query(moved)[0], [50.0, 95.0, 100.0])
+        for percentile, distance_m in zip((50.0, 95.0, 100.0), exact_m, strict=True):
+            for tolerance_m in (2e-4, 1e-3):
+                assert _maps_onto_itself(tree, moved, tolerance_m, percentile) == (
+                    distance_m <= tolerance_m
+                )
 
 
 def _plate_with_two_holes(notched: bool) -> np.ndarray:
