@@ -68,6 +68,12 @@ class InsertionConfig:
         for name in ("depth_m", "success_tolerance_m", "timeout_s", "read_timeout_s"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.safety.insertion_max_m < self.depth_m:
+            raise ValueError(
+                f"the arena ends {self.safety.insertion_max_m * 1e3:.2f} mm along the axis, "
+                f"before full depth ({self.depth_m * 1e3:.2f} mm): no run could succeed "
+                "(SafetyConfig.for_depth)"
+            )
 
     def strain_factory(self) -> StrainFactory:
         """``tactile.strain.StrainEstimator`` with this config's margin, deadband and limit."""

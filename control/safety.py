@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +47,9 @@ class StopReason(enum.Enum):
         return self is StopReason.SUCCESS
 
 
+ARENA_PAST_DEPTH_M = 0.001  # headroom for the dithered command (0.5 mm) past full depth
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Limits in the task frame, relative to the start pose (theta = 0); y is the insertion."""
@@ -73,6 +76,17 @@ class SafetyConfig:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if self.insertion_min_m > 0.0:
             raise ValueError(f"insertion_min_m must be <= 0, got {self.insertion_min_m}")
+
+    @classmethod
+    def for_depth(cls, depth_m: float, **overrides: float) -> SafetyConfig:
+        """These limits with the arena reaching ``ARENA_PAST_DEPTH_M`` past ``depth_m`` along
+        the axis where the authors' +25 mm ends sooner: from a stand-off, a deep part needs
+        more (L1, 24 mm deep, from 1.75 mm: 25.75 mm; AutoMate 00015 is 25.4 mm deep)."""
+        config = cls(**overrides)
+        reach_m = depth_m + ARENA_PAST_DEPTH_M
+        if config.insertion_max_m >= reach_m:
+            return config
+        return replace(config, insertion_max_m=reach_m)
 
     def arena(self) -> tuple[NDArray, NDArray]:
         """Lower and upper bounds (6,) of an allowed command."""

@@ -25,7 +25,7 @@ from control import CONTROLLERS
 from control.cma_baseline import CmaConfig, run_cma_baseline
 from control.frames import TaskFrame, matrix_to_ur_pose
 from control.insertion import InsertionConfig, IterationSample, run_insertion
-from control.safety import GuardedArm, SafetyEnvelope, StopReason
+from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
 from control.search import SearchConfig
 from models.catalogue import InsertionObject
 from perception.metrics import pose_error
@@ -255,8 +255,9 @@ def _insert(
     frame = plan.task_frame
     # d of the objective: the travel from the start to full depth
     search = SearchConfig() if spec.controller == "esc-search" else None
-    config = InsertionConfig(obj.depth_m + plan.standoff_m, timeout_s=spec.max_time_s,
-                             search=search)
+    depth_m = obj.depth_m + plan.standoff_m
+    config = InsertionConfig(depth_m, safety=SafetyConfig.for_depth(depth_m),
+                             timeout_s=spec.max_time_s, search=search)
     if spec.controller == "cma":
         cma_config = CmaConfig(config)
         cma = run_cma_baseline(devices.arm, devices.tactile, cma_config, frame)

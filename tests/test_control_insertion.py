@@ -198,6 +198,18 @@ def test_commands_limited_by_the_envelope_are_flagged_and_respected():
     assert np.all(steps <= safety.max_step_m + 1e-12)
 
 
+def test_a_part_deeper_than_the_authors_arena_inserts_within_the_arena_for_its_depth():
+    world = HoleWorld(x_hole_m=0.001, depth_m=0.027, seed=3)
+    with pytest.raises(ValueError, match="before full depth"):  # the authors' arena: 25 mm
+        InsertionConfig(depth_m=world.depth_m)
+    safety = SafetyConfig.for_depth(world.depth_m)
+    result, arm = run(world, safety=safety, timeout_s=300.0)
+    assert result.reason is StopReason.SUCCESS
+    assert result.y_measured_m.max() > SafetyConfig().insertion_max_m
+    assert np.nanmax(result.theta_command[:, 1]) <= safety.insertion_max_m
+    assert arm.calls[-1] == "stop"
+
+
 @pytest.mark.parametrize(("field", "value"), [("depth_m", 0.0), ("timeout_s", math.inf)])
 def test_config_validation_names_the_field(field, value):
     kwargs = {"depth_m": 0.01, field: value}

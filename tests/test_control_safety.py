@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control.frames import TaskFrame
-from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
+from control.safety import (
+    ARENA_PAST_DEPTH_M,
+    GuardedArm,
+    SafetyConfig,
+    SafetyEnvelope,
+    StopReason,
+)
 
 CONFIG = SafetyConfig()
 LOWER, UPPER = CONFIG.arena()
@@ -89,6 +96,14 @@ def test_within_limits_passes_unchanged_and_clamps_otherwise():
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         SafetyConfig(**{field: value})
+
+
+def test_the_arena_for_a_depth_keeps_the_authors_and_reaches_past_deeper_parts():
+    assert SafetyConfig.for_depth(0.020) == SafetyConfig()  # 25 mm reach 20 mm and more
+    deep = SafetyConfig.for_depth(0.02575)  # L1 (24 mm) from a 1.75 mm stand-off
+    assert deep.insertion_max_m == pytest.approx(0.02575 + ARENA_PAST_DEPTH_M)
+    assert replace(deep, insertion_max_m=SafetyConfig().insertion_max_m) == SafetyConfig()
+    assert SafetyConfig.for_depth(0.03, strain_limit_px=9.0).strain_limit_px == 9.0
 
 
 class RecordingArm:

@@ -10,7 +10,7 @@ import numpy as np
 
 from control.frames import TaskFrame
 from control.insertion import InsertionConfig, run_insertion
-from control.safety import StopReason
+from control.safety import SafetyConfig, StopReason
 
 
 def test_wiggles_an_offset_chamfered_pin_into_its_block():
@@ -28,7 +28,10 @@ def test_wiggles_an_offset_chamfered_pin_into_its_block():
     arm, gel = SimArm(world), SimGelSight(world)
     with arm, gel:
         frame = TaskFrame.from_opening(world.T_world_opening, arm.tcp_pose())
-        result = run_insertion(arm, gel, InsertionConfig(obj.depth_m, timeout_s=25.0), frame)
+        config = InsertionConfig(
+            obj.depth_m, safety=SafetyConfig.for_depth(obj.depth_m), timeout_s=25.0
+        )
+        result = run_insertion(arm, gel, config, frame)
     end = world.ground_truth()
     assert result.reason is StopReason.TIMEOUT  # no safety stop on the way
     assert start.lateral_error_m > 0.0009 and end.lateral_error_m < 0.0007
