@@ -17,6 +17,7 @@ time, so ``clock_s() - frame.t_s`` is the frame's true age.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,15 @@ def gel_homography(
     return H / H[2, 2]
 
 
+@functools.lru_cache(maxsize=4)
+def _gel_texture(seed: int) -> NDArray[np.float32]:
+    """The gel texture of ``seed``, read-only: made once per process (it costs ~0.15 s, as
+    much as the physics of a few simulated seconds), shared by every sensor of that seed."""
+    texture = make_gel_texture(seed)
+    texture.flags.writeable = False
+    return texture
+
+
 class SimGelSight(TactileSensor):
     """A ``TactileSensor`` whose frames show the held head on the pads of ``world``."""
 
@@ -102,7 +112,7 @@ class SimGelSight(TactileSensor):
         self.world = world
         self.config = config or SimGelSightConfig()
         self._rng = np.random.default_rng(self.config.seed)
-        self._texture = make_gel_texture(self.config.seed)
+        self._texture = _gel_texture(self.config.seed)
         self._noise_field = make_noise_field(self._rng, self._texture.shape)
         self._connected = False
         self._next_capture_s = world.time_s

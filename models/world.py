@@ -192,8 +192,14 @@ class SimWorld:
         self._T_pad_tcp = invert(self.T_tcp_pad)
         self._substeps = max(1, round(self.servo_config.control_period_s / self.model.opt.timestep))
         self._control_period_s = self._substeps * float(self.model.opt.timestep)
-        # a live view of MuJoCo's counter: read every tick without a lookup
+        # live views of MuJoCo's buffers, read or written every tick without a lookup
         self._bad_qacc_warning = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        self._tool_pos = self.data.mocap_pos[self._tool_mocap]
+        self._tool_quat = self.data.mocap_quat[self._tool_mocap]
+        self._pad_pos = self.data.xpos[self._finger_body]
+        self._pad_quat = self.data.xquat[self._finger_body]
+        self._held_pos = self.data.xpos[self._held_body]
+        self._held_xmat = self.data.xmat[self._held_body]
         self._tool_vel = np.zeros(6)
         self._tool_moving = False  # at rest on its target: no servo update needed
         self._target_pos = self.data.mocap_pos[self._tool_mocap].copy()
@@ -218,17 +224,17 @@ class SimWorld:
         half_step = 0.5 * self.model.opt.timestep
         while self.data.time < t_s - half_step:
             self._control_tick()
+        if not np.isfinite(self.data.qpos).all():
+            raise self._diverged()
 
     def advance(self, dt_s: float) -> None:
         self.advance_to(self.time_s + dt_s)
 
     def _control_tick(self) -> None:
-        data = self.data
         if self._tool_moving:
-            m = self._tool_mocap
             new_pos, new_quat, self._tool_vel = servo_step(
-                data.mocap_pos[m],
-                data.mocap_quat[m],
+                self._tool_pos,
+                self._tool_quat,
                 self._tool_vel,
                 self._target_pos,
                 self._target_quat,
@@ -239,11 +245,14 @@ class SimWorld:
                 self._tool_vel[:] = 0.0
                 self._tool_moving = False
                 new_pos, new_quat = self._target_pos, self._target_quat
-            data.mocap_pos[m], data.mocap_quat[m] = new_pos, new_quat
-        mujoco.mj_step(self.model, data, nstep=self._substeps)
-        if not np.isfinite(data.qpos).all() or self._bad_qacc_warning.number:
-            raise RuntimeError(f"simulation of {self.obj.object_id} diverged at t={self.time_s}s")
+            self._tool_pos[:], self._tool_quat[:] = new_pos, new_quat
+        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        if self._bad_qacc_warning.number:  # MuJoCo reset the state; NaN: see advance_to
+            raise self._diverged()
         self._record_head_offset()
+
+    def _diverged(self) -> RuntimeError:
+        return RuntimeError(f"simulation of {self.obj.object_id} diverged at t={self.time_s}s")
 
     # --- the tool (what the arm measures and commands) -----------------------------------
     def tcp_matrix(self) -> NDArray:
@@ -286,10 +295,9 @@ class SimWorld:
 
     def _state(self, out: NDArray | None = None) -> NDArray:
         """Pad pos, quat, held body pos, xmat: the 19 numbers ``_head_offset`` needs."""
-        f, b = self._finger_body, self._held_body
         out = np.empty(19) if out is None else out
-        out[:3], out[3:7] = self.data.xpos[f], self.data.xquat[f]
-        out[7:10], out[10:] = self.data.xpos[b], self.data.xmat[b]
+        out[:3], out[3:7] = self._pad_pos, self._pad_quat
+        out[7:10], out[10:] = self._held_pos, self._held_xmat
         return out
 
     def _record_head_offset(self) -> None:

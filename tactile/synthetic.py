@@ -209,18 +209,26 @@ def render_gel_frame(
         values = _warp_bilinear(*_checked_warp_inputs(texture, H))
     else:
         values = warp_texture(texture, H, spline=spline)
-    values *= gain
-    values += bias
+    # The 1/8 decode leaves each pixel its block mean quantised to the DC step: the frame is
+    # computed in units of that step, about JPEG's level shift of 128. One fused OpenCV pass
+    # applies gain, bias and noise; these full-frame passes cost more than the warp did.
+    reduced = jpeg_quality is not None and jpeg_reduced
+    step = jpeg_dc_step(jpeg_quality) if reduced and jpeg_quality is not None else 1.0
+    shift = 128.0 if reduced else 0.0
     if noise_sigma > 0:
         assert rng is not None
-        values += noise_sigma * _frame_noise(values.shape, rng, noise_field)
-    if jpeg_quality is not None and jpeg_reduced:
-        step = jpeg_dc_step(jpeg_quality)
-        values -= 128.0  # JPEG's level shift
-        values *= 1.0 / step
+        noise = np.asarray(_frame_noise(values.shape, rng, noise_field), dtype=values.dtype)
+        values = cv2.addWeighted(
+            values, gain / step, noise, noise_sigma / step, (bias - shift) / step
+        )
+    else:
+        values = values * (gain / step) + (bias - shift) / step
+    if reduced:
         np.rint(values, out=values)  # libjpeg rounds ties away from zero; noisy frames have none
-        values *= step
-        values += 128.0
+        # scaled back, saturated to 0..255 and rounded to the nearest (ties to even) in one
+        # pass; the floor keeps convertScaleAbs's absolute value from folding negatives back
+        np.maximum(values, -shift / step, out=values)
+        return cv2.convertScaleAbs(values, alpha=step, beta=shift)
     np.clip(values, 0, 255, out=values)
     frame = np.rint(values, out=values).astype(np.uint8)
     if jpeg_quality is not None and not jpeg_reduced:
