@@ -17,7 +17,7 @@ in the insertion loop.
   about the code); the ground truth read each frame for ``max_penetration_mm_*`` is left out
   of the wall time, as the insertion loop has no such read.
 - ``physics_only_realtime_factor_*``: the same motion without tactile frames (the named
-  baseline: what the physics alone allows).
+  baseline: what the physics alone allows), its runs alternating with the tactile ones.
 - ``gel_read_ms_median_*`` (physics up to the next frame + rendering it) and
   ``track_ms_median_*`` split the cost of one frame.
 - ``rgbd_ms_median``: one 848x480 RGB-D frame of ``SimRgbdCamera`` (target: <= 50 ms).
@@ -166,14 +166,22 @@ def time_rgbd(world: SimWorld, n_frames: int) -> float:
     return float(np.median(times_ms))
 
 
-def median_run(
-    obj: InsertionObject, sim_seconds: float, repeats: int, *, tactile: bool
-) -> dict[str, float]:
-    """``time_wiggling`` ``repeats`` times, each from a fresh world: the figures of the run
-    with the median realtime factor (the runs are identical but for the machine's speed)."""
-    runs = [time_wiggling(SimWorld(obj), sim_seconds, tactile=tactile) for _ in range(repeats)]
-    runs.sort(key=lambda figures: figures["realtime_factor"])
-    return runs[len(runs) // 2]
+def median_runs(obj: InsertionObject, sim_seconds: float, repeats: int) -> tuple[dict, dict]:
+    """``time_wiggling`` ``repeats`` times with and without tactile frames, each from a fresh
+    world: the figures of the run with the median realtime factor, for each.
+
+    The two kinds alternate, so both medians sample the same stretch of this machine's
+    wandering speed and their ratio says what the tactile frames cost."""
+    with_tactile, physics_only = [], []
+    for _ in range(repeats):
+        with_tactile.append(time_wiggling(SimWorld(obj), sim_seconds, tactile=True))
+        physics_only.append(time_wiggling(SimWorld(obj), sim_seconds, tactile=False))
+    return _median(with_tactile), _median(physics_only)
+
+
+def _median(runs: list[dict]) -> dict:
+    """The run with the median realtime factor (the runs are identical but for the machine)."""
+    return sorted(runs, key=lambda figures: figures["realtime_factor"])[len(runs) // 2]
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -184,8 +192,7 @@ def run(args: argparse.Namespace) -> dict:
     for key, object_id in (("lock", args.lock), ("automate", args.automate)):
         obj = get_object(object_id, assets_dir=args.assets)
         log.info("%s: %s (%s)", key, obj.name, obj.geometry_source)
-        tactile = median_run(obj, args.sim_seconds, args.repeats, tactile=True)
-        physics = median_run(obj, args.sim_seconds, args.repeats, tactile=False)
+        tactile, physics = median_runs(obj, args.sim_seconds, args.repeats)
         figures[f"realtime_factor_{key}"] = tactile["realtime_factor"]
         figures[f"physics_only_realtime_factor_{key}"] = physics["realtime_factor"]
         figures[f"gel_read_ms_median_{key}"] = tactile["gel_read_ms_median"]
