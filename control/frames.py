@@ -23,6 +23,7 @@ Conventions (the only place they are defined):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -179,6 +180,14 @@ class TaskFrame:
     T_base_task: NDArray  # (4, 4)
     T_task_tcp0: NDArray  # (4, 4), the start TCP in the task frame
 
+    @functools.cached_property
+    def _T_task_base(self) -> NDArray:  # inverted once: theta() runs every tactile frame
+        return invert(self.T_base_task)
+
+    @functools.cached_property
+    def _T_tcp0_task(self) -> NDArray:
+        return invert(self.T_task_tcp0)
+
     @classmethod
     def at_start(cls, T_base_task: NDArray, tcp0_pose: NDArray) -> TaskFrame:
         """The task frame with theta = 0 at the UR pose ``tcp0_pose`` (the measured start)."""
@@ -219,5 +228,5 @@ class TaskFrame:
 
     def theta(self, tcp_pose: NDArray) -> NDArray:
         """theta (6,) of the UR TCP pose ``tcp_pose``."""
-        T_task_tcp = invert(self.T_base_task) @ ur_pose_to_matrix(tcp_pose)
-        return matrix_to_theta(T_task_tcp @ invert(self.T_task_tcp0))
+        T_task_tcp = self._T_task_base @ ur_pose_to_matrix(tcp_pose)
+        return matrix_to_theta(T_task_tcp @ self._T_tcp0_task)

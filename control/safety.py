@@ -152,10 +152,12 @@ class SafetyEnvelope:
             return self.stop(reason)
         command = np.asarray(theta_command, dtype=float)
         reference = self._last_allowed if self._last_allowed is not None else theta_measured
-        allowed = np.clip(command, self._lower, self._upper)
-        allowed = np.clip(allowed, reference - self._step, reference + self._step)
+        # np.minimum/np.maximum rather than np.clip (the same values): on 6 numbers np.clip's
+        # overhead is several times theirs, and this runs every tactile frame
+        allowed = np.minimum(np.maximum(command, self._lower), self._upper)
+        allowed = np.minimum(np.maximum(allowed, reference - self._step), reference + self._step)
         # the reference may lie outside the arena (a measured start): stay inside regardless
-        allowed = np.clip(allowed, self._lower, self._upper)
+        allowed = np.minimum(np.maximum(allowed, self._lower), self._upper)
         self._last_allowed = allowed
         return Verdict(allowed.copy(), None, bool(np.any(allowed != command)))
 

@@ -14,6 +14,9 @@ template (so the same product measures the frame's gain). An iteration is then o
 LED gain and bias drift are thus removed at every iteration at no extra cost. Each level
 keeps its own estimate and passes only the inter-frame motion down, and an update stops as
 soon as the next correction is predicted below the tolerance: about 2 iterations per level.
+While the patch moves slowly (the usual case: under a pixel a frame), a frame is registered at
+full resolution alone, from the previous estimate, and the pyramid runs only when that frame
+moved more than a little or did not converge.
 
 OpenCV parallelises the warp on its own thread pool; a caller that wants one thread (the
 benchmark, a busy control computer) calls ``cv2.setNumThreads(1)``.
@@ -38,6 +41,9 @@ log = logging.getLogger(__name__)
 _EYE3 = np.eye(3)
 SKIP_LEVEL_BELOW_PX = 1.0  # inter-frame motion (full-resolution px) below which only the
 # coarsest and the finest level run
+FINE_ONLY_BELOW_PX = 1.0  # after a frame that moved less (full-resolution px), the next one
+# is tried at full resolution alone
+FINE_ONLY_MAX_PX = 2.0  # ... and kept only if it moved less than this: else the pyramid runs
 COARSE_TOLERANCE_PX = 0.2  # full-resolution px; a coarse level only seeds the next
 
 
@@ -195,7 +201,9 @@ class HomographyTracker:
     Keyword options: ``levels`` pyramid levels (3: inter-frame motion up to ~8 px),
     ``blur_sigma_px`` Gaussian pre-blur of template and frames, ``tolerance_px`` stop when
     no corner moves more than this in an update (or the next update, extrapolated from the
-    contraction of the last two, would not), ``max_iterations`` per level,
+    contraction of the last two, would not; the default 0.02 px is below the error that a
+    frame's noise alone leaves, ~0.015 px RMS, and the last update's remainder is a small
+    fraction of it), ``max_iterations`` per level,
     ``min_correlation`` the normalised correlation below which tracking counts as lost.
     """
 
@@ -206,7 +214,7 @@ class HomographyTracker:
         *,
         levels: int = 3,
         blur_sigma_px: float = 0.0,
-        tolerance_px: float = 1e-3,
+        tolerance_px: float = 0.02,
         max_iterations: int = 30,
         min_correlation: float = 0.8,
     ) -> None:
@@ -262,11 +270,12 @@ class HomographyTracker:
                 f"{self.levels} levels, got {shape}"
             )
         corners0 = patch_corners(shape, self.margin)
-        pyramid = self._pyramid(template, shape)
+        pyramid = self._pyramid(self._grey(template, shape))
         levels = [_build_level(img, 0.5**k, corners0) for k, img in enumerate(pyramid)]
         # assigned last: a template that fails leaves the tracker as it was
         self._shape, self._corners0, self._levels = shape, corners0, levels
         self._H_levels = [np.eye(3)] * self.levels
+        self._last_motion_px = math.inf  # the first frame may have moved any amount
 
     def update(self, frame: NDArray) -> NDArray[np.float64]:
         """Register ``frame`` to the template; return the (4, 2) corners px (TL, TR, BR, BL).
@@ -275,12 +284,54 @@ class HomographyTracker:
         frame no longer matches the template; ``ValueError`` for a frame of the wrong
         shape or dtype.
         """
-        pyramid = self._pyramid(frame, self._shape)
-        # Each level keeps its own last estimate: a coarse level's fixed point is biased by
-        # aliasing (up to ~0.2 px), so it passes down only the inter-frame motion it saw,
-        # not its absolute estimate -- the finer level then starts a few 0.01 px off.
-        # Intermediate levels are skipped when the coarsest one saw little motion: the full
-        # resolution converges from there on its own (it does from ~10 px on a gel texture).
+        grey = self._grey(frame, self._shape)
+        estimates = None
+        if self.levels > 1 and self._last_motion_px < FINE_ONLY_BELOW_PX:
+            estimates = self._register_fine_only(grey)
+        if estimates is None:
+            estimates = self._register_pyramid(grey)
+        corners = apply_homography(estimates[0], self._corners0)
+        self._check_plausible(corners)
+        self._last_motion_px = self._motion_px(estimates[0] @ _inverse3(self._H_levels[0]))
+        self._H_levels = estimates
+        return corners
+
+    # -- internals ----------------------------------------------------------------------
+
+    def _grey(self, image: NDArray, shape: tuple[int, int]) -> NDArray[np.float32]:
+        grey = _to_grey_float(image, shape)
+        if self.blur_sigma_px > 0:
+            grey = cv2.GaussianBlur(grey, (0, 0), self.blur_sigma_px)
+        return grey
+
+    def _pyramid(self, grey: NDArray[np.float32]) -> list[NDArray[np.float32]]:
+        pyramid = [grey]
+        for _ in range(self.levels - 1):
+            pyramid.append(cv2.pyrDown(pyramid[-1]))
+        return pyramid
+
+    def _register_fine_only(self, grey: NDArray[np.float32]) -> list[NDArray] | None:
+        """Every level's estimate from a full-resolution registration alone, or None when
+        that frame moved too far for it to be trusted (or did not converge): the coarse
+        levels take over the motion it saw, as skipped levels do in the pyramid."""
+        try:
+            fine = self._register_level(self._levels[0], grey, self._H_levels[0], final=True)
+        except TrackingLost:
+            return None
+        motion = fine @ _inverse3(self._H_levels[0])
+        if not self._motion_px(motion) < FINE_ONLY_MAX_PX:
+            return None
+        return [fine, *(motion @ H for H in self._H_levels[1:])]
+
+    def _register_pyramid(self, grey: NDArray[np.float32]) -> list[NDArray]:
+        """Every level's estimate, coarse to fine.
+
+        Each level keeps its own last estimate: a coarse level's fixed point is biased by
+        aliasing (up to ~0.2 px), so it passes down only the inter-frame motion it saw, not its
+        absolute estimate -- the finer level then starts a few 0.01 px off. Intermediate levels
+        are skipped when the coarsest one saw little motion: the full resolution converges from
+        there on its own (it does from ~10 px on a gel texture)."""
+        pyramid = self._pyramid(grey)
         estimates = list(self._H_levels)
         motion = np.eye(3)
         for k in range(self.levels - 1, -1, -1):
@@ -290,21 +341,7 @@ class HomographyTracker:
                 continue
             estimates[k] = self._register_level(self._levels[k], pyramid[k], start, final=k == 0)
             motion = estimates[k] @ _inverse3(self._H_levels[k])
-        corners = apply_homography(estimates[0], self._corners0)
-        self._check_plausible(corners)
-        self._H_levels = estimates
-        return corners
-
-    # -- internals ----------------------------------------------------------------------
-
-    def _pyramid(self, image: NDArray, shape: tuple[int, int]) -> list[NDArray[np.float32]]:
-        grey = _to_grey_float(image, shape)
-        if self.blur_sigma_px > 0:
-            grey = cv2.GaussianBlur(grey, (0, 0), self.blur_sigma_px)
-        pyramid = [grey]
-        for _ in range(self.levels - 1):
-            pyramid.append(cv2.pyrDown(pyramid[-1]))
-        return pyramid
+        return estimates
 
     def _register_level(
         self, level: _Level, image: NDArray[np.float32], H0: NDArray, *, final: bool

@@ -126,6 +126,38 @@ def test_pyramid_extends_the_range_beyond_one_level(
         HomographyTracker(template, levels=1).update(frame)
 
 
+@pytest.mark.parametrize("jump_px", [(8.0, 0.0), (12.0, -7.2)])
+def test_a_jump_after_slow_frames_is_recovered(
+    texture: np.ndarray, template: np.ndarray, jump_px: tuple[float, float]
+) -> None:
+    """Slow frames are registered at full resolution alone; a sudden jump beyond that
+    level's reach afterwards must still be found (the pyramid takes over)."""
+    rng = np.random.default_rng(4)
+    tracker = HomographyTracker(template)
+    for k in range(1, 6):  # 0.3 px a frame: the full resolution alone
+        corners = tracker.update(render_gel_frame(texture, shift(0.3 * k, 0.0), rng=rng))
+        assert np.abs(corners - shifted_corners(0.3 * k, 0.0)).max() < 0.06
+    dx, dy = 1.5 + jump_px[0], jump_px[1]
+    corners = tracker.update(render_gel_frame(texture, shift(dx, dy), rng=rng))
+    assert np.abs(corners - shifted_corners(dx, dy)).max() < 0.06
+    corners = tracker.update(render_gel_frame(texture, shift(dx + 0.3, dy), rng=rng))
+    assert np.abs(corners - shifted_corners(dx + 0.3, dy)).max() < 0.06
+
+
+def test_slow_frames_skip_the_pyramid(
+    texture: np.ndarray, template: np.ndarray, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rng = np.random.default_rng(5)
+    tracker = HomographyTracker(template)
+    tracker.update(render_gel_frame(texture, shift(0.2, 0.1), rng=rng))  # the first: pyramid
+    downsampled = []
+    monkeypatch.setattr(cv2, "pyrDown", lambda image: downsampled.append(image) or image[::2, ::2])
+    for k in range(2, 6):
+        corners = tracker.update(render_gel_frame(texture, shift(0.2 * k, 0.1), rng=rng))
+        assert np.abs(corners - shifted_corners(0.2 * k, 0.1)).max() < 0.06
+    assert downsampled == []
+
+
 @pytest.mark.parametrize("dx", [20.0, 24.0, 40.0])
 def test_out_of_range_jump_is_lost_or_right_never_garbage(
     texture: np.ndarray, template: np.ndarray, dx: float
