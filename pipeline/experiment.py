@@ -15,9 +15,10 @@ continues where it stopped. Then ``tables.md`` (the paper's layout, our numbers 
 paper's), ``success_vs_perturbation.png`` and ``insertion_times.png`` are written from every
 trial of the request found in the CSV.
 
-``paper`` runs the paper's whole protocol, one preset after another (``PROTOCOL``), each into
-its own folder under ``--out``; ``--controller`` there replaces the ESC of the ESC presets and
-leaves the CMA-ES baseline as it is.
+``paper`` runs the paper's whole protocol (``PROTOCOL``) in one pool of workers, so no core
+idles between presets; each preset's trials and tables go to its own folder under ``--out``.
+``--controller`` there replaces the ESC of the ESC presets and leaves the CMA-ES baseline as
+it is.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -381,14 +382,19 @@ class RunStats:
 
 def run_experiment(
     jobs: list[TrialJob],
-    csv_path: Path,
+    csv_paths: Mapping[str, Path],
     workers: int = 1,
     ray_address: str | None = None,
     progress: ProgressBar | None = None,
     results: Callable[[list[TrialJob]], Iterable[dict[str, object]]] | None = None,
-) -> RunStats:
-    """Run the jobs not yet in ``csv_path``, appending each row as it finishes."""
-    done = {trial_key(row) for row in read_trials(csv_path)}
+) -> dict[str, RunStats]:
+    """Run, in one pool, the jobs not yet in their preset's CSV (``csv_paths[job.preset]``),
+    appending each row to it as it finishes; returns each preset's figures.
+
+    The presets share the workers, so a preset's wall time is the span from the previous
+    preset's last trial to its own: the spans add up to the run's wall time.
+    """
+    done = {trial_key(row) for path in csv_paths.values() for row in read_trials(path)}
     todo = [job for job in jobs if job.key not in done]
     if ray_address is not None:
         check_ray_available()
@@ -396,22 +402,31 @@ def run_experiment(
         results = ((lambda todo: _ray_results(todo, ray_address)) if ray_address is not None
                    else (lambda todo: _local_results(todo, workers)))
     start_s = time.monotonic()
+    last_row_s: dict[str, float] = {}
     if todo:
         progress = progress or ProgressBar(len(todo))
-        trial_log = TrialLog(csv_path)
+        trial_logs = {preset: TrialLog(csv_paths[preset]) for preset in {j.preset for j in todo}}
         try:
             for row in results(todo):
-                trial_log.append(row)
+                trial_logs[str(row["preset"])].append(row)
+                last_row_s[str(row["preset"])] = time.monotonic()
                 progress.update(row)
         finally:
-            trial_log.close()
-    return RunStats(len(todo), len(jobs) - len(todo), time.monotonic() - start_s)
+            for trial_log in trial_logs.values():
+                trial_log.close()
+    span_s, previous_s = {}, start_s
+    for preset, end_s in sorted(last_row_s.items(), key=lambda item: item[1]):
+        span_s[preset], previous_s = end_s - previous_s, end_s
+    n_jobs = {preset: sum(j.preset == preset for j in jobs) for preset in csv_paths}
+    n_todo = {preset: sum(j.preset == preset for j in todo) for preset in csv_paths}
+    return {preset: RunStats(n_todo[preset], n_jobs[preset] - n_todo[preset],
+                             span_s.get(preset, 0.0)) for preset in csv_paths}
 
 
 def build_parser() -> argparse.ArgumentParser:
     names = ", ".join([*PRESETS, PROTOCOL_NAME])
     epilog = "presets:\n" + "\n".join(f"  {p.name:13s} {p.summary}" for p in PRESETS.values())
-    epilog += f"\n  {PROTOCOL_NAME:13s} the full protocol: {', '.join(PROTOCOL)}, in turn"
+    epilog += f"\n  {PROTOCOL_NAME:13s} the full protocol: {', '.join(PROTOCOL)}, in one pool"
     parser = argparse.ArgumentParser(
         prog="estac-experiment", description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -483,20 +498,19 @@ def _preset_names(name: str) -> tuple[str, ...]:
     return (name,)
 
 
-def _run_preset(
-    args: argparse.Namespace, preset: Preset, jobs: list[TrialJob], out_dir: Path
+def _report_preset(
+    args: argparse.Namespace, preset: Preset, jobs: list[TrialJob], csv_path: Path,
+    stats: RunStats,
 ) -> dict[str, object]:
-    """Run (or resume) one preset's trials, write its report; returns its summary."""
+    """Write one preset's report from its CSV; returns its summary."""
     from pipeline.experiment_report import summarise, write_report
 
-    csv_path = out_dir / CSV_NAME
-    stats = run_experiment(jobs, csv_path, args.workers, args.ray)
     wanted = {job.key for job in jobs}
     rows = [row for row in read_trials(csv_path) if trial_key(row) in wanted]
-    write_report(preset.name, rows, out_dir)
+    write_report(preset.name, rows, csv_path.parent)
     summary = summarise(preset.name, rows, stats.run, stats.skipped, stats.wall_time_s,
                         len(jobs))
-    summary["out"] = str(out_dir)
+    summary["out"] = str(csv_path.parent)
     if not args.json:
         _print_summary(args, summary, csv_path)
     return summary
@@ -523,10 +537,12 @@ def _body(args: argparse.Namespace) -> int:
     names = _preset_names(args.name)
     requests = [_request(args, name) for name in names]  # every argument checked first
     out_root = args.out or Path("experiments") / args.name
-    summaries = []
-    for preset, jobs in requests:
-        out_dir = out_root / preset.name if args.name == PROTOCOL_NAME else out_root
-        summaries.append(_run_preset(args, preset, jobs, out_dir))
+    csv_paths = {preset.name: (out_root / preset.name if args.name == PROTOCOL_NAME
+                               else out_root) / CSV_NAME for preset, _ in requests}
+    all_jobs = [job for _, jobs in requests for job in jobs]
+    stats = run_experiment(all_jobs, csv_paths, args.workers, args.ray)
+    summaries = [_report_preset(args, preset, jobs, csv_paths[preset.name], stats[preset.name])
+                 for preset, jobs in requests]
     if args.name != PROTOCOL_NAME:
         if args.json:
             print(json.dumps(summaries[0]))

@@ -106,15 +106,36 @@ def test_resume_runs_only_the_trials_missing_from_the_csv(tmp_path):
                      trial=j.trial, controller=j.controller) for j in todo]
 
     sink = io.StringIO()
-    first = run_experiment(jobs[:3], csv_path, results=fake_results, progress=ProgressBar(3, sink))
-    second = run_experiment(jobs, csv_path, results=fake_results, progress=ProgressBar(2, sink))
-    assert (first.run, second.run, second.skipped) == (3, 2, 3)
+    paths = {"cma": csv_path}
+    first = run_experiment(jobs[:3], paths, results=fake_results, progress=ProgressBar(3, sink))
+    second = run_experiment(jobs, paths, results=fake_results, progress=ProgressBar(2, sink))
+    assert (first["cma"].run, second["cma"].run, second["cma"].skipped) == (3, 2, 3)
     assert [j.key for j in ran[1]] == [j.key for j in jobs[3:]]
     assert sorted(trial_key(r) for r in read_trials(csv_path)) == sorted(j.key for j in jobs)
-    assert run_experiment(jobs, csv_path, results=fake_results).run == 0 and len(ran) == 2
+    assert run_experiment(jobs, paths, results=fake_results)["cma"].run == 0 and len(ran) == 2
     csv_path.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="columns differ"):
-        run_experiment(jobs, csv_path, results=fake_results)
+        run_experiment(jobs, paths, results=fake_results)
+
+
+def test_presets_share_one_pool_and_each_row_goes_to_its_presets_csv(tmp_path):
+    jobs = _jobs("vision")[:2] + _jobs("cma")[:3]
+    paths = {"vision": tmp_path / "vision.csv", "cma": tmp_path / "cma.csv"}
+    calls: list[list[TrialJob]] = []
+
+    def fake_results(todo):
+        calls.append(todo)
+        for j in reversed(todo):  # in any order, as a pool returns them
+            yield _row(preset=j.preset, object=j.object_id, chamfer_mm=j.chamfer_mm,
+                       init=j.init, trial=j.trial, controller=j.controller)
+
+    stats = run_experiment(jobs, paths, results=fake_results,
+                           progress=ProgressBar(5, io.StringIO()))
+    assert len(calls) == 1 and [j.key for j in calls[0]] == [j.key for j in jobs]
+    for preset, n in (("vision", 2), ("cma", 3)):
+        assert {r["preset"] for r in read_trials(paths[preset])} == {preset}
+        assert (stats[preset].run, len(read_trials(paths[preset]))) == (n, n)
+    assert stats["cma"].wall_time_s >= 0.0 and stats["vision"].wall_time_s >= 0.0
 
 
 def test_progress_bar_shows_count_and_eta():
@@ -242,7 +263,7 @@ def test_bad_input_is_one_line_and_runs_nothing(capsys, tmp_path, argv, needle):
     assert not (tmp_path / "out").exists()
 
 
-def test_paper_runs_the_whole_protocol_preset_by_preset(capsys, tmp_path, monkeypatch):
+def test_paper_runs_the_whole_protocol_into_a_folder_per_preset(capsys, tmp_path, monkeypatch):
     ran: list[TrialJob] = []
 
     def fake_job(job: TrialJob) -> dict[str, str]:
