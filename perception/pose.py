@@ -38,6 +38,7 @@ from control.frames import invert
 from models.catalogue import InsertionObject, Symmetry
 from perception.cameras import RgbdFrame, backproject
 from perception.optional import import_optional
+from perception.reproducible import seeded_open3d
 
 log = logging.getLogger(__name__)
 reg = o3d.pipelines.registration
@@ -606,14 +607,14 @@ class IcpPoseEstimator(PoseEstimator):
 
     def estimate(self, frame: RgbdFrame, mask: NDArray, model: InsertionObject) -> PoseEstimate:
         check_inputs(frame, mask, model)
-        prepared = self.prepared(model)
-        start_s = time.perf_counter()
-        o3d.utility.random.seed(self.config.seed)
-        T_cam_obj, score = register_depth(
-            np.asarray(frame.depth_m, dtype=np.float32), np.asarray(frame.K, dtype=float),
-            np.asarray(mask, dtype=bool), prepared, self.config,
-        )
-        elapsed_s = time.perf_counter() - start_s
+        with seeded_open3d(self.config.seed):
+            prepared = self.prepared(model)
+            start_s = time.perf_counter()
+            T_cam_obj, score = register_depth(
+                np.asarray(frame.depth_m, dtype=np.float32), np.asarray(frame.K, dtype=float),
+                np.asarray(mask, dtype=bool), prepared, self.config,
+            )
+            elapsed_s = time.perf_counter() - start_s
         log.debug("icp pose of %s: score %.3f in %.3f s", model.object_id, score, elapsed_s)
         return PoseEstimate(T_cam_obj=T_cam_obj, score=score, time_s=elapsed_s)
 

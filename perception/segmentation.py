@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 
 from perception.cameras import RgbdFrame, backproject
 from perception.optional import import_optional
+from perception.reproducible import seeded_open3d
 
 Prompt = tuple[float, float]  # pixel (u, v): column, row
 
@@ -105,19 +106,20 @@ def segment_above_plane(
     rows, cols = np.nonzero(valid)
     points = backproject(depth_m, K, valid)
     rng = np.random.default_rng(config.seed)
-    o3d.utility.random.seed(config.seed)
-    normal, offset = table_plane(points[_subset_index(len(points), config.plane_samples, rng)],
-                                 config)
-    above = points @ normal + offset > config.plane_tolerance_m
-    if np.count_nonzero(above) < config.min_cluster_points:
-        raise ValueError("nothing stands above the table plane")
-    rows, cols, points = rows[above], cols[above], points[above]
-    # cluster a voxel grid of half the neighbourhood size; pixels take their voxel's label
-    voxels = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(
-        config.cluster_eps_m / 2.0
-    )
-    voxel_labels = np.asarray(voxels.cluster_dbscan(config.cluster_eps_m,
-                                                    config.cluster_min_points))
+    with seeded_open3d(config.seed):
+        normal, offset = table_plane(
+            points[_subset_index(len(points), config.plane_samples, rng)], config
+        )
+        above = points @ normal + offset > config.plane_tolerance_m
+        if np.count_nonzero(above) < config.min_cluster_points:
+            raise ValueError("nothing stands above the table plane")
+        rows, cols, points = rows[above], cols[above], points[above]
+        # cluster a voxel grid of half the neighbourhood size; pixels take their voxel's label
+        voxels = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(
+            config.cluster_eps_m / 2.0
+        )
+        voxel_labels = np.asarray(voxels.cluster_dbscan(config.cluster_eps_m,
+                                                        config.cluster_min_points))
     _, nearest = cKDTree(np.asarray(voxels.points)).query(points)
     labels = voxel_labels[nearest]
     ids, sizes = np.unique(labels[labels >= 0], return_counts=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import open3d as o3d
 import pytest
 import trimesh
 from perception_scenes import render_protocol_samples
@@ -25,6 +26,7 @@ from perception.pose import (
     prepare_model,
     roll_alternatives,
 )
+from perception.reproducible import seeded_open3d
 from perception.segmentation import DepthSegmenter
 
 # 00320: a plate without symmetry; 00296: a part on a boss, 2-fold about the opening axis
@@ -63,10 +65,34 @@ def test_bop_replay_gives_the_same_estimates(case, estimator, tmp_path):
             frame = replay.read()
             live = estimator.estimate(sample.frame, sample.target_mask, obj)
             replayed = estimator.estimate(frame, sample.target_mask, obj)
-            np.testing.assert_allclose(replayed.T_cam_obj, live.T_cam_obj, atol=1e-9)
+            np.testing.assert_array_equal(replayed.T_cam_obj, live.T_cam_obj)
             np.testing.assert_allclose(
                 replay.ground_truth(replay.last_frame_id)[str(int(obj.object_id))],
                 sample.T_cam_target, atol=1e-9)
+
+
+def test_the_same_frame_gives_the_same_mask_and_pose_to_the_last_bit(case):
+    """Open3D's threads would split RANSAC draws and ICP sums by scheduling (on two cores
+    repeated estimates differed in the last bits, under load by micrometres)."""
+    obj, samples = case
+    sample = samples[0]
+    masks = [DepthSegmenter().segment(sample.frame, sample.prompt) for _ in range(3)]
+    poses = [IcpPoseEstimator().estimate(sample.frame, masks[0], obj).T_cam_obj
+             for _ in range(3)]
+    for mask, T_cam_obj in zip(masks[1:], poses[1:], strict=True):
+        np.testing.assert_array_equal(mask, masks[0])
+        np.testing.assert_array_equal(T_cam_obj, poses[0])
+
+
+def test_seeded_open3d_runs_one_thread_and_restores_the_limit():
+    o3d.utility.set_max_threads(2)
+    try:
+        with pytest.raises(RuntimeError, match="inside"), seeded_open3d(0):
+            assert o3d.utility.get_max_threads() == 1
+            raise RuntimeError("inside")
+        assert o3d.utility.get_max_threads() == 2
+    finally:
+        o3d.utility.set_max_threads(0)
 
 
 def test_bad_inputs_give_clear_errors(case, estimator):

@@ -1,6 +1,6 @@
 """Camera stage speed: a simulated D435 frame (target <= 50 ms at 848x480 RGB-D) and one ICP
-pose estimate (target <= 0.5 s on one core: pin it, ``taskset -c 0``; Open3D ignores
-``OMP_NUM_THREADS`` in places).
+pose estimate (target <= 0.5 s on one core). Both estimators run Open3D on one thread
+(``perception.reproducible``); pin the process too, ``taskset -c 0``, for numpy and the rest.
 
 Baselines in the same run: rendering the same RGB and depth images without the noise model
 (``SimRgbdCamera.render_ideal``, the floor the frame time cannot go below), and the textbook
@@ -33,6 +33,7 @@ from perception.pose import (
     icp_point_to_plane,
     scene_coarse_cloud,
 )
+from perception.reproducible import seeded_open3d
 from perception.segmentation import DepthSegmenter
 from pipeline.benchmarks.timing import median_ms
 from pipeline.pose_eval import sim_samples, target_symmetry
@@ -50,10 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _textbook_estimate(frame, mask, model, config: IcpConfig) -> np.ndarray:
     """FPFH + RANSAC, then one point-to-plane ICP at the fine tolerance (T_cam_obj)."""
     points_cam = backproject(frame.depth_m, frame.K, mask)
-    scene = scene_coarse_cloud(points_cam, config)
-    T_obj_cam = global_hypothesis(scene, model, config)
-    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
-    result = icp_point_to_plane(fine, model.fine, T_obj_cam, 3.0 * config.coarse_voxel_m, 30)
+    with seeded_open3d(config.seed):  # as our estimator runs it
+        scene = scene_coarse_cloud(points_cam, config)
+        T_obj_cam = global_hypothesis(scene, model, config)
+        fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
+        result = icp_point_to_plane(fine, model.fine, T_obj_cam, 3.0 * config.coarse_voxel_m,
+                                    30)
     return invert(np.asarray(result.transformation))
 
 
