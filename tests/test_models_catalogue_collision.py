@@ -1,5 +1,6 @@
 """Collision geometry: CoACD on a real AutoMate pair keeps the clearance, chamfers cut where
-intended, the decomposition cache, and the clearance check failing on a closed hole.
+intended, the decomposition cache, the clearance check failing on a closed hole, and the
+fit's lateral play (models.fit_play) on meshes and pieces.
 
 One AutoMate decomposition runs in the default suite: 00190, a small pair (about 20-40 s on
 2 cores); the paper's five ids (30-160 s each) are opt-in (-m slow). Decompositions are cached
@@ -8,6 +9,7 @@ in the user cache dir, so later runs take about a second.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +17,7 @@ import pytest
 import trimesh
 import yaml
 
-from models import catalogue, chamfer, collision
+from models import assets, catalogue, chamfer, collision, fit_play
 from models.catalogue import get_object, load_object_file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
@@ -142,3 +144,81 @@ def test_trim_overlaps_cuts_a_hull_that_bulges_into_the_plug(user_object):
     after = collision.check_clearance(user_object, collision.CollisionGeometry(held, trimmed, "t"))
     assert after.ok, after
     assert np.allclose(trimmed[1].vertices, target[1].vertices)  # the others are untouched
+
+
+# --- the fit's lateral play (models.fit_play) ----------------------------------------------
+
+
+def test_play_search_finds_the_clearance_of_a_known_fit():
+    clearance_m = 0.4e-3
+
+    def round_fit(T_moved):  # a round peg in a round hole: overlap grows with the slide
+        return max(0.0, float(np.hypot(*T_moved[:2, 3])) - clearance_m)
+
+    directions = np.linspace(0, 2 * np.pi, 5, endpoint=False)
+    play = fit_play.lateral_play_m(round_fit, np.eye(4), np.array([0.0, 0.01]), directions)
+    assert np.allclose(play, clearance_m + fit_play.TOUCH_M, atol=fit_play.RESOLUTION_M)
+    # already grazing a wall at -x: sliding along it or away is play, into it is not
+    def grazing(T_moved):
+        return max(0.0, 0.05e-3 - T_moved[0, 3])
+
+    directions = np.arange(4) * np.pi / 2  # +x, +y, -x, -y
+    play = fit_play.lateral_play_m(grazing, np.eye(4), np.zeros(1), directions)
+    assert play[0, 2] < fit_play.TOUCH_M + fit_play.RESOLUTION_M
+    assert (np.delete(play[0], 2) == fit_play.MAX_PLAY_M).all()
+
+
+def test_play_on_the_meshes_is_the_fits_clearance_and_the_pieces_keep_most_of_it(user_object):
+    # a 3.2 mm peg in a 3.6 mm hole, both 24-gons: 0.37-0.43 mm of play whichever way
+    play = fit_play.measure_fit_play(user_object, lift_fractions=(0.0, 0.5), samples=3000)
+    assert ((play.mesh_m > 0.36e-3) & (play.mesh_m < 0.44e-3)).all(), play.mesh_m
+    # hulls only add material: CoACD's (threshold 0.02) take up to 0.09 mm of it here
+    assert play.widening_m < 0.01e-3 and play.narrowing_m < 0.1e-3, play
+
+
+def test_play_shows_a_piece_that_narrows_the_fit(user_object):
+    geometry = collision.collision_geometry(user_object)
+    # a rib on the hole's wall at +x whose face stands 0.3 mm clear of the peg
+    rib = trimesh.creation.box(bounds=[[3.5e-3, -0.5e-3, 2e-3], [3.9e-3, 0.5e-3, 18e-3]])
+    ribbed = collision.CollisionGeometry(geometry.held, [*geometry.target, rib], "ribbed")
+    plain, with_rib = (
+        fit_play.measure_fit_play(
+            user_object, g, lift_fractions=(0.0,), directions=4, samples=3000
+        )  # +x, +y, -x, -y
+        for g in (geometry, ribbed)
+    )
+    slide_m = 0.3e-3 + fit_play.TOUCH_M  # to an overlap of TOUCH_M with the rib's face
+    assert abs(with_rib.pieces_m[0, 0] - slide_m) < 2 * fit_play.RESOLUTION_M
+    assert (with_rib.pieces_m[0, 1:] == plain.pieces_m[0, 1:]).all()
+    assert with_rib.narrowing_m == with_rib.mesh_m[0, 0] - with_rib.pieces_m[0, 0]
+    assert with_rib.pieces_m[0, 0] < plain.pieces_m[0, 0] - 0.09e-3
+
+
+def test_play_needs_closed_meshes_as_released(user_object):
+    open_socket = trimesh.creation.box(extents=[0.02, 0.02, 0.02])
+    open_socket.faces = open_socket.faces[:-2]
+    with pytest.raises(ValueError, match="target mesh is not closed"):
+        fit_play.mesh_penetration_of(user_object.held_mesh, open_socket)
+    with pytest.raises(ValueError, match="as released"):
+        fit_play.measure_fit_play(replace(user_object, chamfer_mm=0.5))
+
+
+def test_estac_assets_play_prints_the_table_and_refuses_bad_input(user_object, tmp_path, capsys):
+    spec = tmp_path / "peg.yaml"  # the fixture's file
+    assert assets.main(["play", "--object-file", str(spec), "--samples", "500"]) == 0
+    out = capsys.readouterr().out
+    assert "meshes/pieces" in out and "the pieces narrow the fit by up to" in out
+    assert assets.main(["play"]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert assets.main(["play", "nonesuch"]) == 2
+    assert "nonesuch" in capsys.readouterr().err
+    assert assets.main(["play", "L1"]) == 2
+    assert "construction" in capsys.readouterr().err
+
+
+def test_play_is_not_measured_where_the_parts_interfere_unslid():
+    def interfering(T_moved):  # 0.2 mm into each other at the first lift, clear at the second
+        return max(0.0, 0.2e-3 - T_moved[2, 3]) + max(0.0, abs(T_moved[0, 3]) - 0.4e-3)
+
+    play = fit_play.lateral_play_m(interfering, np.eye(4), np.array([0.0, 1e-3]), np.zeros(1))
+    assert np.isnan(play[0, 0]) and abs(play[1, 0] - 0.41e-3) < 2 * fit_play.RESOLUTION_M

@@ -34,9 +34,8 @@ import time
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
-from control.frames import matrix_to_ur_pose
+from control.frames import euler_to_matrix, matrix_to_ur_pose
 from models.catalogue import InsertionObject, get_object
 from models.sim_arm import SimArm
 from models.sim_camera import SimRgbdCamera
@@ -73,7 +72,7 @@ def wiggle_pose(T_world_opening: NDArray, depth_m: float, t_s: float) -> NDArray
     """The commanded TCP pose at ``t_s``: ``depth_m`` in, off the axis, dithered (UR pose)."""
     dither = DITHER_AMPLITUDE * np.sin(2 * np.pi * DITHER_FREQUENCY_HZ * t_s)
     T_opening_tcp = np.eye(4)
-    T_opening_tcp[:3, :3] = Rotation.from_euler("xyz", dither[3:]).as_matrix()
+    T_opening_tcp[:3, :3] = euler_to_matrix(dither[3:])  # the ESC's convention, and 4x cheaper
     T_opening_tcp[:3, 3] = dither[:3] + np.array([OFF_AXIS_M, 0.0, -depth_m])
     return matrix_to_ur_pose(T_world_opening @ T_opening_tcp)
 

@@ -1,0 +1,212 @@
+"""The lateral play of an assembled fit, on the real meshes and on the collision pieces.
+
+``check_clearance`` says whether the convex pieces keep the hole at all; this says how much of
+its clearance they keep. The held part is pulled back out of the assembled pose by a few
+lifts along the opening's axis and, at each, slid sideways in a fan of directions (opening
+frame) until it touches: the play is that slide. Measured on the meshes (Open3D signed
+distances of surface samples, both ways) and on the pieces as MuJoCo collides them (its own
+signed distances between convex geoms), the difference is what the decomposition costs the
+fit: a hull that covers a concave stretch of a hole's wall narrows it, and a coarser
+decomposition (fewer pieces, a faster step) narrows it more.
+
+The meshes must be closed (a signed distance needs an inside); parts as released (no chamfer),
+since a chamfer cut into the pieces only is not in the meshes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from models.catalogue import InsertionObject
+from models.collision import CollisionGeometry, collision_geometry
+
+Penetration = Callable[[NDArray], float]  # T_moved (4, 4) of the held part -> deepest overlap, m
+
+LIFT_FRACTIONS = (0.0, 0.2, 0.4, 0.6, 0.8)  # of the depth: assembled, then pulled back out
+DIRECTIONS = 8
+MAX_PLAY_M = 2e-3  # the search range: a play this large means free
+TOUCH_M = 1e-5  # overlap that counts as touching
+INTERFERENCE_M = 1e-4  # an unslid overlap deeper than this is no graze: the parts interfere
+RESOLUTION_M = 2e-6
+
+
+@dataclass(frozen=True)
+class FitPlay:
+    """Play (m) of the held part at each lift (rows) and direction (columns)."""
+
+    lifts_m: NDArray  # (L,) pulled back out from the assembled pose along the opening's axis
+    directions_rad: NDArray  # (D,) azimuth of the slide about the opening's z, from its x
+    mesh_m: NDArray  # (L, D) on the meshes (NaN where they interfere unslid: lateral_play_m)
+    pieces_m: NDArray  # (L, D) on the collision pieces
+
+    @property
+    def narrowing_m(self) -> float:
+        """The most play the pieces take away anywhere (0 when they keep it all)."""
+        return max(0.0, float(np.nanmax(self.mesh_m - self.pieces_m)))
+
+    @property
+    def widening_m(self) -> float:
+        """The most play the pieces add anywhere (0 when they add none)."""
+        return max(0.0, float(np.nanmax(self.pieces_m - self.mesh_m)))
+
+
+def lateral_play_m(
+    penetration: Penetration,
+    T_target_opening: NDArray,
+    lifts_m: NDArray,
+    directions_rad: NDArray,
+    *,
+    max_m: float = MAX_PLAY_M,
+    touch_m: float = TOUCH_M,
+    resolution_m: float = RESOLUTION_M,
+) -> NDArray:
+    """(L, D) play: the longest slide (to ``resolution_m``, at most ``max_m``) in each
+    direction at each lift before ``penetration`` grows by ``touch_m``; NaN at a lift where
+    the unslid part already overlaps by more than ``INTERFERENCE_M``.
+
+    Grows: the unslid part may overlap already (a hull that grazes it along a wall, a seat),
+    and sliding along such a contact is play; sliding into it is not."""
+    T = np.asarray(T_target_opening, dtype=float)
+    x, y, z = T[:3, 0], T[:3, 1], T[:3, 2]
+    iterations = int(np.ceil(np.log2(max_m / resolution_m)))
+
+    def overlap_m(shift: NDArray) -> float:
+        T_moved = np.eye(4)
+        T_moved[:3, 3] = shift
+        return penetration(T_moved)
+
+    play = np.zeros((len(lifts_m), len(directions_rad)))
+    for i, lift in enumerate(lifts_m):
+        centre = lift * z
+        base_m = overlap_m(centre)
+        if base_m > INTERFERENCE_M:
+            play[i] = np.nan
+            continue
+        limit_m = base_m + touch_m
+        for j, phi in enumerate(directions_rad):
+            u = np.cos(phi) * x + np.sin(phi) * y
+            free, blocked = 0.0, max_m
+            if not overlap_m(centre + max_m * u) > limit_m:
+                play[i, j] = max_m
+                continue
+            for _ in range(iterations):
+                mid = 0.5 * (free + blocked)
+                touching = overlap_m(centre + mid * u) > limit_m
+                free, blocked = (free, mid) if touching else (mid, blocked)
+            play[i, j] = free
+    return play
+
+
+def mesh_penetration_of(
+    held: trimesh.Trimesh, target: trimesh.Trimesh, samples: int = 20000, seed: int = 0
+) -> Penetration:
+    """Deepest overlap of the closed meshes with ``held`` moved: surface samples (and
+    vertices) of each part against the other's signed distance."""
+    import open3d as o3d
+
+    for name, mesh in (("held", held), ("target", target)):
+        if not mesh.is_watertight:
+            raise ValueError(f"the {name} mesh is not closed: its play cannot be measured")
+
+    def scene(mesh: trimesh.Trimesh):
+        s = o3d.t.geometry.RaycastingScene()
+        s.add_triangles(
+            o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+        )
+        return s
+
+    def points(mesh: trimesh.Trimesh, seed: int) -> NDArray:
+        return np.vstack([mesh.vertices, mesh.sample(samples, seed=seed)])
+
+    held_scene, target_scene = scene(held), scene(target)
+    held_points, target_points = points(held, seed), points(target, seed + 1)
+
+    def depth(s, p: NDArray) -> float:  # deepest point of p inside the scene's mesh
+        distance = s.compute_signed_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
+        return max(0.0, -float(distance.min()))
+
+    def penetration(T_moved: NDArray) -> float:
+        R, t = T_moved[:3, :3], T_moved[:3, 3]
+        return max(
+            depth(target_scene, held_points @ R.T + t), depth(held_scene, (target_points - t) @ R)
+        )
+
+    return penetration
+
+
+def pieces_penetration_of(geometry: CollisionGeometry) -> Penetration:
+    """Deepest overlap of the convex pieces with the held ones moved, as MuJoCo collides
+    them: its signed distance (GJK, EPA when they overlap) for every pair within reach."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    held_body = spec.worldbody.add_body()
+    held_body.mocap = True
+    for body, part, pieces in (
+        (spec.worldbody, "target", geometry.target),
+        (held_body, "held", geometry.held),
+    ):
+        for i, piece in enumerate(pieces):
+            mesh = spec.add_mesh()
+            mesh.name = f"{part}_{i}"
+            mesh.uservert = np.asarray(piece.vertices, dtype=float).ravel().tolist()
+            mesh.userface = np.asarray(piece.faces, dtype=int).ravel().tolist()
+            geom = body.add_geom()
+            geom.type = mujoco.mjtGeom.mjGEOM_MESH
+            geom.meshname = mesh.name
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    n_target = len(geometry.target)
+    pairs = [(h, t) for h in range(n_target, model.ngeom) for t in range(n_target)]
+    reach_m = 1e-3  # pairs farther apart than this cannot overlap at the slides asked for
+
+    def penetration(T_moved: NDArray) -> float:
+        data.mocap_pos[0] = T_moved[:3, 3]
+        mujoco.mju_mat2Quat(data.mocap_quat[0], np.ascontiguousarray(T_moved[:3, :3]).ravel())
+        mujoco.mj_kinematics(model, data)
+        deepest = 0.0
+        for h, t in pairs:
+            gap = np.linalg.norm(data.geom_xpos[h] - data.geom_xpos[t])
+            if gap > model.geom_rbound[h] + model.geom_rbound[t] + reach_m:
+                continue
+            distance = mujoco.mj_geomDistance(model, data, h, t, reach_m, None)
+            deepest = max(deepest, -distance)
+        return deepest
+
+    return penetration
+
+
+def measure_fit_play(
+    obj: InsertionObject,
+    geometry: CollisionGeometry | None = None,
+    *,
+    lift_fractions: tuple[float, ...] = LIFT_FRACTIONS,
+    directions: int = DIRECTIONS,
+    samples: int = 20000,
+) -> FitPlay:
+    """The play of ``obj`` (as released) on its meshes and on ``geometry`` (default: its
+    collision pieces)."""
+    if obj.held_pieces and obj.target_pieces:
+        raise ValueError(
+            f"{obj.object_id}: its collision pieces are its construction, no decomposition"
+        )
+    if obj.chamfer_mm > 0:
+        raise ValueError("measure the play as released (chamfer_mm 0): the meshes have none")
+    geometry = geometry or collision_geometry(obj)
+    lifts_m = np.asarray(lift_fractions, dtype=float) * obj.depth_m
+    directions_rad = np.arange(directions) * 2 * np.pi / directions
+    mesh = mesh_penetration_of(obj.held_mesh, obj.target_mesh, samples)
+    return FitPlay(
+        lifts_m=lifts_m,
+        directions_rad=directions_rad,
+        mesh_m=lateral_play_m(mesh, obj.T_target_opening, lifts_m, directions_rad),
+        pieces_m=lateral_play_m(
+            pieces_penetration_of(geometry), obj.T_target_opening, lifts_m, directions_rad
+        ),
+    )
