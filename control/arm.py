@@ -11,11 +11,11 @@ import abc
 
 from numpy.typing import NDArray
 
-from tactile.device import Device
+from estac.core.device import Device
 
 
 class Arm(Device):
-    """A position-servoed arm. Everything that moves it goes through ``control.safety``."""
+    """A position-servoed arm. Everything that moves it goes through ``estac.control.safety``."""
 
     @abc.abstractmethod
     def tcp_pose(self) -> NDArray:

@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from control.frames import TaskFrame
-from control.insertion import (
+from estac.control.arm import Arm
+from estac.control.insertion import (
     BACK_OFF_AFTER,
     InsertionConfig,
     Observation,
@@ -30,9 +29,10 @@ from control.insertion import (
     StrainFactory,
     StrainSource,
 )
-from control.objective import is_inserted, objective
-from control.safety import GuardedArm, SafetyEnvelope, StopReason
-from tactile.sensor import TactileSensor
+from estac.control.objective import is_inserted, objective
+from estac.control.safety import GuardedArm, SafetyEnvelope, StopReason
+from estac.core.frames import TaskFrame
+from estac.tactile.sensor import TactileSensor
 
 log = logging.getLogger(__name__)
 

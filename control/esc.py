@@ -3,8 +3,8 @@
 theta(t) = theta_hat + b sin(2 pi f t); the measured objective is high-passed, demodulated
 with sin(2 pi f t), low-passed, and integrated: theta_hat -= k * LP * dt (forward Euler).
 The filters are first order, discretised on the measured dt of each sample (the authors'
-form, ``NOTES.md``), so irregular tactile frame intervals and dropped frames need nothing
-special. theta is the tip pose in the task frame (``control.frames``).
+form, docs/architecture.md), so irregular tactile frame intervals and dropped frames need nothing
+special. theta is the tip pose in the task frame (``estac.core.frames``).
 """
 
 from __future__ import annotations

@@ -21,13 +21,14 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from control.esc import EscConfig, ExtremumSeekingController
-from control.frames import TaskFrame
-from control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
-from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
-from control.search import SearchConfig, SpiralSearch
-from tactile.sensor import SensorTimeout, TactileSensor
+from estac.control.arm import Arm
+from estac.control.esc import EscConfig, ExtremumSeekingController
+from estac.control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
+from estac.control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
+from estac.control.search import SearchConfig, SpiralSearch
+from estac.core.frames import TaskFrame
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS, StrainLimits
+from estac.tactile.sensor import SensorTimeout, TactileSensor
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ class InsertionConfig:
     timeout_s: float = 600.0  # give up after this long, sensor clock
     read_timeout_s: float = 0.5  # no tactile frame within this: sensor lost
     strain_margin: float = 0.1  # tracked patch margin, fraction of the frame
-    strain_deadband_px: float = 3.0  # strain below this reads as 0
+    strain_deadband_px: float = PAPER_STRAIN_LIMITS.deadband_px  # strain below this reads as 0
     back_off_m: float = 0.003  # retreat along -y after an abort (0: stay)
     search: SearchConfig | None = None  # the spiral search on a stall (None: the paper's ESC)
 
@@ -76,15 +77,16 @@ class InsertionConfig:
             )
 
     def strain_factory(self) -> StrainFactory:
-        """``tactile.strain.StrainEstimator`` with this config's margin, deadband and limit."""
-        from tactile.strain import StrainEstimator
+        """A ``StrainEstimator`` (``estac.tactile.strain``) with this config's margin and limits."""
+        from estac.tactile.strain import StrainEstimator
+
+        limits = StrainLimits(self.strain_deadband_px, self.safety.strain_limit_px)
 
         def build(template: NDArray) -> StrainEstimatorLike:
             return StrainEstimator(
                 template,
                 margin=self.strain_margin,
-                deadband_px=self.strain_deadband_px,
-                abort_px=self.safety.strain_limit_px,
+                limits=limits,
             )
 
         return build
@@ -101,7 +103,7 @@ class StrainSource:
     """The newest tactile frame turned into strain; sensor loss and tracking loss as stops."""
 
     def __init__(self, tactile: TactileSensor, factory: StrainFactory, read_timeout_s: float):
-        from tactile.tracker import TrackingLost
+        from estac.tactile.tracker import TrackingLost
 
         self._tracking_lost = TrackingLost
         self._tactile = tactile
@@ -236,7 +238,7 @@ def run_insertion(
     sees every iteration and stops the run by returning False. Aborts that leave the object
     pressed (strain, following error, lost tracking) back off ``config.back_off_m``.
     With ``config.search``, a stalled ESC's command gets the spiral's lateral offset, and
-    the lateral travel of both is bounded (``control.search``).
+    the lateral travel of both is bounded (``estac.control.search``).
     """
     guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
     esc = ExtremumSeekingController(config.esc)

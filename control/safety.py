@@ -1,6 +1,6 @@
 """The one gate every arm command of the controllers passes: ``SafetyEnvelope`` + ``GuardedArm``.
 
-The envelope judges a command in the task frame (``control.frames``) and returns a
+The envelope judges a command in the task frame (``estac.core.frames``) and returns a
 ``Verdict``: the command actually allowed (clamped to an arena around the start pose and to a
 per-step motion limit) or a stop with a ``StopReason``. It latches: after one stop, every
 later verdict is that stop. ``GuardedArm`` is the only way the controllers move an arm: its
@@ -18,8 +18,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from control.frames import TaskFrame
+from estac.control.arm import Arm
+from estac.core.frames import TaskFrame
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,7 @@ class SafetyConfig:
     max_step_rad: float = 0.02  # per command and angle
     max_following_error_m: float = 0.005  # |measured - commanded| on any translation axis
     max_following_error_rad: float = 0.1  # |measured - commanded| on any angle
-    strain_limit_px: float = 15.0  # abort above this strain
+    strain_limit_px: float = PAPER_STRAIN_LIMITS.abort_px  # abort above this strain
     max_frame_age_s: float = 0.5  # stop when the newest tactile frame is older
     retreat_speed_m_s: float = 0.005  # speed of the back-off move after an abort
     approach_distance_m: float = 0.2  # approach targets lie at most this far back along -y

@@ -12,7 +12,6 @@ Example::
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 from dataclasses import dataclass
@@ -21,15 +20,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from tactile.sensor import DeviceNotConnectedError
+from estac.control.arm import Arm
+from estac.core.device import DeviceNotConnectedError
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class UR10Config:
-    """Connection and servo settings; servo values from the authors' scripts (NOTES.md)."""
+    """Connection and servo settings; servo values from the authors' scripts (docs/hardware.md)."""
 
     host: str  # robot controller address (no default on purpose)
     tcp_offset: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # flange -> tip, m + rotvec
@@ -62,26 +61,6 @@ class UR10Config:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The command-line options ``config_from_args`` reads."""
-    parser.add_argument("--robot-host", help="UR controller address (hostname or IP)")
-    parser.add_argument(
-        "--tcp-offset",
-        type=float,
-        nargs=6,
-        metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
-        default=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-        help="flange -> object tip, metres and rotation vector (default: the flange)",
-    )
-
-
-def config_from_args(args: argparse.Namespace) -> UR10Config:
-    """``UR10Config`` from the options of ``add_arguments``; ValueError names what is missing."""
-    if not args.robot_host:
-        raise ValueError("--robot-host is required to drive the UR10")
-    return UR10Config(host=args.robot_host, tcp_offset=tuple(args.tcp_offset))
 
 
 def _pose_list(name: str, pose: NDArray) -> list[float]:

@@ -1,12 +1,4 @@
-"""estac-assets: fetch, list and locate the AutoMate meshes (never part of the repository).
-
-Examples::
-
-    estac-assets path                    # where the catalogue finds the meshes, or "none"
-    estac-assets list                    # every object id, with its geometry source
-    estac-assets fetch                   # download the pinned upstream commit to the user cache
-    estac-assets fetch --ids 00015 00346 --mirror file:///data/automate --dest /tmp/automate
-    estac-assets play 00015              # the fit's lateral play: meshes vs collision pieces
+"""The AutoMate meshes (never part of the repository): where they live, and how to fetch them.
 
 ``fetch`` reads the pinned file list with sha256 sums (``automate_manifest.json`` beside this
 module), downloads each missing file from ``--mirror`` (default: the pinned upstream commit of
@@ -16,11 +8,9 @@ mesh folder), checks its sha256 and only then moves it into place.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
-import math
 import os
 import shutil
 import urllib.parse
@@ -134,93 +124,3 @@ def write_manifest(source_dir: Path, upstream: dict, path: Path = MANIFEST_PATH)
         raise ValueError(f"no assembly folders (NNNNN/...) in {source_dir}")
     path.write_text(json.dumps({"upstream": upstream, "files": files}, indent=1) + "\n")
     return len(files)
-
-
-def _body(args: argparse.Namespace) -> int:
-    from models import catalogue
-
-    if args.command == "path":
-        root = catalogue.find_assets_dir(args.assets)
-        print(root if root else "none (paper ids use parametric stand-ins)")
-    elif args.command == "list":
-        for object_id in catalogue.list_objects(args.assets):
-            obj = catalogue.get_object(object_id, assets_dir=args.assets)
-            print(f"{object_id}\t{obj.kind}\t{obj.name}\t{obj.geometry_source}")
-    elif args.command == "fetch":
-        dest = Path(args.dest) if args.dest else user_cache_dir() / "automate"
-        written = fetch(dest, mirror=args.mirror, ids=args.ids, manifest_path=args.manifest)
-        print(f"{len(written)} file(s) fetched into {dest}")
-    elif args.command == "play":
-        print_fit_play(args)
-    else:  # manifest
-        upstream = load_manifest(args.manifest)["upstream"]
-        count = write_manifest(Path(args.source), upstream, Path(args.manifest))
-        print(f"{count} files hashed into {args.manifest}")
-    return 0
-
-
-def _mm(value_m: float) -> str:
-    return "-" if math.isnan(value_m) else f"{1e3 * value_m:.3f}"
-
-
-def print_fit_play(args: argparse.Namespace) -> None:
-    """``estac-assets play``: the table of ``models.fit_play.measure_fit_play``, in mm."""
-    from models import catalogue
-    from models.collision import collision_geometry
-    from models.fit_play import measure_fit_play
-
-    if (args.object is None) == (args.object_file is None):
-        raise ValueError("give an object id or --object-file, not both")
-    if args.samples < 100:
-        raise ValueError(f"--samples must be >= 100, got {args.samples}")
-    if args.object_file is not None:
-        obj = catalogue.load_object_file(args.object_file)
-    else:
-        obj = catalogue.get_object(args.object, assets_dir=args.assets)
-    geometry = collision_geometry(obj)
-    play = measure_fit_play(obj, geometry, samples=args.samples)
-    print(f"{obj.object_id} ({obj.geometry_source}); pieces: {geometry.source}")
-    print("lateral play, mm, meshes/pieces; rows: lift out of the assembled pose along the axis")
-    print("lift mm " + "".join(f"{math.degrees(a):>12.0f}" for a in play.directions_rad))
-    for lift, mesh, pieces in zip(play.lifts_m, play.mesh_m, play.pieces_m, strict=True):
-        cells = "".join(f"{_mm(a):>6}/{_mm(b):<5}" for a, b in zip(mesh, pieces, strict=True))
-        print(f"{1e3 * lift:7.1f} {cells}")
-    if math.isnan(play.mesh_m.sum() + play.pieces_m.sum()):
-        print("  -  : the parts already overlap there unslid, by more than 0.1 mm (interference)")
-    print(
-        f"the pieces narrow the fit by up to {1e3 * play.narrowing_m:.3f} mm and widen it by "
-        f"up to {1e3 * play.widening_m:.3f} mm"
-    )
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from pipeline.cli import add_common_arguments
-
-    parser = argparse.ArgumentParser(prog="estac-assets", description=__doc__.splitlines()[0])
-    add_common_arguments(parser)
-    parser.add_argument("--assets", help="AutoMate mesh directory (default: search, see path)")
-    parser.add_argument("--manifest", type=Path, default=MANIFEST_PATH, help="file list + sha256")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("path", help="print the AutoMate mesh directory the catalogue uses")
-    sub.add_parser("list", help="list object ids with their geometry source")
-    f = sub.add_parser("fetch", help="download the pinned AutoMate meshes, sha256-checked")
-    f.add_argument("--mirror", help="base URL or directory (default: pinned upstream commit)")
-    f.add_argument("--dest", help="destination (default: user cache dir /automate)")
-    f.add_argument("--ids", nargs="+", help="only these assembly ids")
-    p = sub.add_parser("play", help="lateral play of the fit: meshes vs collision pieces")
-    p.add_argument("object", nargs="?", help="object id (or --object-file)")
-    p.add_argument("--object-file", type=Path, help="a user object (YAML)")
-    p.add_argument("--samples", type=int, default=20000, help="surface samples per mesh")
-    m = sub.add_parser("manifest", help="rebuild the manifest from a verified local copy")
-    m.add_argument("source", help="directory with NNNNN/asset_*.obj")
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    from pipeline.cli import run_tool
-
-    return run_tool("estac-assets", build_parser(), _body, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

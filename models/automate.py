@@ -25,8 +25,8 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET
-from models.catalogue import (
+from estac.models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET
+from estac.models.catalogue import (
     GEL_HALF_SIZE_M,
     Grasp,
     InsertionObject,
@@ -34,7 +34,7 @@ from models.catalogue import (
     load_mesh_m,
     opening_frame,
 )
-from models.symmetry import detect_symmetry, detect_twins
+from estac.models.symmetry import detect_symmetry, detect_twins
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ paper ids are parametric stand-ins built from the published dimensions; their ``
 
 Chamfers (``chamfer_mm``: 0 = as released, the paper used ``PAPER_CHAMFER_MM``) go on the
 opening's edge and the held part's tip. Parametric objects and locks are built with them; for
-mesh objects ``models.collision`` cuts them into the convex collision pieces, and the visual
+mesh objects ``estac.models.collision`` cuts them into the convex collision pieces, and the visual
 meshes stay as released (a 0.7 mm bevel is below what the camera resolves).
 """
 
@@ -36,7 +36,7 @@ import trimesh
 import yaml
 from numpy.typing import NDArray
 
-from models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET, user_cache_dir
+from estac.models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET, user_cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -248,17 +248,17 @@ def get_object(
     if chamfer_mm is not None and chamfer_mm < 0:
         raise ValueError(f"chamfer_mm must be >= 0, got {chamfer_mm}")
     if object_id in LOCK_IDS:
-        from models import locks
+        from estac.models import locks
 
         return locks.build_lock(object_id, chamfer_mm=chamfer_mm)
     root = find_assets_dir(assets_dir)
     if object_id in automate_ids_present(root):
-        from models import automate
+        from estac.models import automate
 
         assert root is not None
         return automate.load_assembly(root, object_id, chamfer_mm=chamfer_mm or 0.0)
     if object_id in PAPER_IDS:
-        from models import parametric
+        from estac.models import parametric
 
         log.warning("%s: AutoMate meshes not found, using a parametric stand-in", object_id)
         return parametric.stand_in(object_id, chamfer_mm=chamfer_mm or 0.0)
@@ -276,7 +276,7 @@ def load_object_file(path: str | Path) -> InsertionObject:
     along -z), or a parametric round peg in a block, ``peg_diameter_mm`` and
     ``hole_diameter_mm``; optional ``chamfer_mm`` and ``name``. Problems raise one ValueError
     naming them."""
-    from models import automate, parametric
+    from estac.models import automate, parametric
 
     path = Path(path)
     try:

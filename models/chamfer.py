@@ -21,8 +21,8 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from models.automate import INTERFACE_M, surface_points
-from models.catalogue import InsertionObject
+from estac.models.automate import INTERFACE_M, surface_points
+from estac.models.catalogue import InsertionObject
 
 SIDES = 16
 SLICE_M = 1e-3  # height of the slices in which edge radii are measured

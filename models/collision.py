@@ -2,7 +2,7 @@
 
 MuJoCo collides each mesh geom as its convex hull, so a socket needs a convex decomposition.
 Parametric objects and locks carry their pieces by construction. AutoMate and user meshes are
-decomposed with CoACD on both parts (no plug is convex; NOTES.md: threshold 0.02, preprocessing
+decomposed by CoACD, plugs too (none is convex; docs/simulation.md: threshold 0.02, preprocessing
 off, which keeps the ~0.5 mm radial clearances; 24-35 s per assembly), cached on disk in the
 user cache dir keyed by mesh hash and CoACD parameters; the chamfer is then cut into the pieces
 (models.chamfer) and that result cached as well, keyed by the chamfer too.
@@ -25,8 +25,8 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull
 
-from models.assets import user_cache_dir
-from models.catalogue import InsertionObject
+from estac.models.assets import user_cache_dir
+from estac.models.catalogue import InsertionObject
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ GEOMETRY_VERSION = "5"  # bump when the chamfer or repair code changes its outpu
 
 @dataclass(frozen=True)
 class CoacdParams:
-    threshold: float = 0.02  # concavity; 0.05 closes 00346's hole (NOTES.md)
+    threshold: float = 0.02  # concavity; 0.05 closes 00346's hole (docs/simulation.md)
     preprocess_mode: str = "off"  # "on" inflates volume and closes clearances
     seed: int = 0
 
@@ -77,7 +77,7 @@ def collision_geometry(
     hit = (cache / f"{key}.npz").is_file()
 
     def compute() -> list[trimesh.Trimesh]:
-        from models.chamfer import chamfer_pieces, mesh_edges
+        from estac.models.chamfer import chamfer_pieces, mesh_edges
 
         held = decompose(obj.held_mesh, params, cache)
         target = trim_overlaps(held, decompose(obj.target_mesh, params, cache), obj.target_mesh)
@@ -134,8 +134,8 @@ def trim_overlaps(
     real surface is not made (``check_clearance`` then reports the overlap). The roles swap
     for a bore in the held part around a post.
     """
-    from models.automate import surface_points
-    from models.chamfer import sectors
+    from estac.models.automate import surface_points
+    from estac.models.chamfer import sectors
 
     real = surface_points(target_mesh)
     out: list[trimesh.Trimesh] = []
@@ -168,7 +168,7 @@ def _trim(
 ) -> trimesh.Trimesh | None:
     """``piece`` cut clear of ``held`` (None: nothing left), itself if they do not overlap,
     or ``_UNTRIMMED``."""
-    from models.chamfer import clip_convex
+    from estac.models.chamfer import clip_convex
 
     lo, hi = piece.bounds
     if (hi < held.lo).any() or (lo > held.hi).any():

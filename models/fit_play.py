@@ -22,8 +22,8 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from models.catalogue import InsertionObject
-from models.collision import CollisionGeometry, collision_geometry
+from estac.models.catalogue import InsertionObject
+from estac.models.collision import CollisionGeometry, collision_geometry
 
 Penetration = Callable[[NDArray], float]  # T_moved (4, 4) of the held part -> deepest overlap, m
 

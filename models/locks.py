@@ -28,10 +28,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import trimesh
 
-from models.automate import grasp_frame
-from models.catalogue import InsertionObject, SpringPin, Symmetry
-from models.chamfer import RoundEdge, chamfer_pieces, clip_convex
-from models.parametric import (
+from estac.models.automate import grasp_frame
+from estac.models.catalogue import InsertionObject, SpringPin, Symmetry
+from estac.models.chamfer import RoundEdge, chamfer_pieces, clip_convex
+from estac.models.parametric import (
     MM,
     Pieces,
     bore,

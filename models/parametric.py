@@ -19,8 +19,8 @@ import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
 
-from models.automate import grasp_near_top, surface_points
-from models.catalogue import (
+from estac.models.automate import grasp_near_top, surface_points
+from estac.models.catalogue import (
     STAND_IN,
     Grasp,
     InsertionObject,

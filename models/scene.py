@@ -7,7 +7,7 @@ Bodies and frames (all 4x4 homogeneous transforms, metres):
   assembled-frame coordinates.
 - ``tool``: a mocap body whose frame IS the TCP: the point where the object's tip would be
   with a rigid grasp, oriented like the opening frame when inserted (+z back along the
-  object, out of the hole). ``models.world`` moves it like UR servoL.
+  object, out of the hole). ``estac.models.world`` moves it like UR servoL.
 - ``held``: child of ``tool``, its frame the grasp frame: origin midway between the two pads,
   z the pad normal pointing from the sensing gel into the object, x/y in the pad plane (the
   tactile image's u/v axes).
@@ -15,7 +15,7 @@ Bodies and frames (all 4x4 homogeneous transforms, metres):
   gel's 6-DoF compliance; their origin is the pad centre, so the object twists and tilts
   about the grasp. This is deliberately not a free body on a soft weld: there the rotational
   compliance is whatever the weld's solver softness happens to be, and a plug started 2 mm off
-  tilts over the rim and slides in (NOTES.md). Here every stiffness is an explicit N/m or
+  tilts over the rim and slides in (docs/simulation.md). Here every stiffness is an explicit N/m or
   N m/rad in ``GraspCompliance``.
 - Two visual pads (``pad_on``, ``pad_off``) on the tool: the gel surfaces on either side.
 """
@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from models.catalogue import Grasp, InsertionObject, SpringPin
+from estac.models.catalogue import Grasp, InsertionObject, SpringPin
 
 TABLE_HALF_SIZE_M = (0.5, 0.5, 0.02)
 OFFSCREEN_SIZE_PX = (1280, 960)  # big enough for 848x480 RGB-D frames
@@ -59,7 +59,7 @@ class ConvexPieces(Protocol):
 
 @dataclass(frozen=True)
 class ContactConfig:
-    """Contact and integrator settings that hold sub-millimetre clearances (NOTES.md)."""
+    """Contact and integrator settings that hold sub-millimetre clearances (docs/simulation.md)."""
 
     timestep_s: float = 0.001
     solref_timeconst_s: float = 0.002  # contact stiffness as a time constant
@@ -122,7 +122,7 @@ class GraspCompliance:
     def rotation_locked(cls) -> GraspCompliance:
         """A grasp that barely rotates (10x stiffer, more armature to stay stable), for checking
         that a hole is real: on the soft gel a part started 2 mm off can tilt over the rim and
-        slide in (NOTES.md)."""
+        slide in (docs/simulation.md)."""
         return cls(
             tilt_stiffness_nm_rad=5.0,
             twist_stiffness_nm_rad=5.0,
@@ -372,6 +372,11 @@ def build_scene(
     finger.quat = quat_wxyz(T_tcp_pad[:3, :3]).tolist()
     finger.mass = 0.01  # massless in effect: the armature carries the dynamics
     finger.inertia = [1e-7, 1e-7, 1e-7]
+    # As MuJoCo compiled it when no inertial frame was given (the body's own pose), stated so
+    # that the MJCF export (estac-assets scene) writes the same inertial.
+    finger.explicitinertial = True
+    finger.ipos = finger.pos
+    finger.iquat = finger.quat
     _add_finger(finger, config.compliance)
     _add_pads(finger, np.eye(4), grasp)
 

@@ -9,14 +9,15 @@ the tool arrives.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from control.arm import Arm
-from control.frames import matrix_to_ur_pose, transform, ur_pose_to_matrix
-from models.world import SimWorld
-from tactile.sensor import DeviceNotConnectedError
+from estac.control.arm import Arm
+from estac.core.device import DeviceNotConnectedError
+from estac.core.frames import matrix_to_ur_pose, transform, ur_pose_to_matrix
 
 ARRIVED_M = 1e-5  # move_to is done when the tool is this close to the goal ...
 ARRIVED_RAD = 1e-4  # ... and this well aligned
@@ -32,11 +33,32 @@ def _checked_pose(pose: NDArray) -> NDArray:
     return pose
 
 
-class SimArm(Arm):
-    """An ``Arm`` whose TCP is the tool of ``world``."""
+class ServoedTool(Protocol):
+    """What the simulated arm may reach of the world (a ``SimWorld``): its tool and the clock.
 
-    def __init__(self, world: SimWorld) -> None:
-        self.world = world
+    Nothing here tells where the target is: whoever holds the arm holds no ground truth.
+    """
+
+    @property
+    def time_s(self) -> float: ...
+
+    @property
+    def control_period_s(self) -> float: ...
+
+    def tcp_matrix(self) -> NDArray: ...
+
+    def set_tool_target(self, T_world_tcp: NDArray) -> None: ...
+
+    def stop_tool(self) -> None: ...
+
+    def advance(self, dt_s: float) -> None: ...
+
+
+class SimArm(Arm):
+    """An ``Arm`` whose TCP is the tool of a simulated world."""
+
+    def __init__(self, world: ServoedTool) -> None:
+        self._tool = world
         self._connected = False
 
     def connect(self) -> None:
@@ -52,51 +74,51 @@ class SimArm(Arm):
 
     def tcp_pose(self) -> NDArray:
         self._require_connection("tcp_pose")
-        return matrix_to_ur_pose(self.world.tcp_matrix())
+        return matrix_to_ur_pose(self._tool.tcp_matrix())
 
     def servo(self, pose: NDArray) -> None:
         self._require_connection("servo")
-        self.world.set_tool_target(ur_pose_to_matrix(_checked_pose(pose)))
+        self._tool.set_tool_target(ur_pose_to_matrix(_checked_pose(pose)))
 
     def move_to(self, pose: NDArray, speed_m_s: float) -> None:
         self._require_connection("move_to")
         T_goal = ur_pose_to_matrix(_checked_pose(pose))
         if not 0 < speed_m_s <= MAX_MOVE_SPEED_M_S:
             raise ValueError(f"speed_m_s must be in (0, {MAX_MOVE_SPEED_M_S}], got {speed_m_s}")
-        T_start = self.world.tcp_matrix()
+        T_start = self._tool.tcp_matrix()
         distance_m = float(np.linalg.norm(T_goal[:3, 3] - T_start[:3, 3]))
         rotations = Rotation.from_matrix(np.stack([T_start[:3, :3], T_goal[:3, :3]]))
         angle_rad = float((rotations[0].inv() * rotations[1]).magnitude())
         duration_s = max(distance_m / speed_m_s, angle_rad / (ANGULAR_SPEED_PER_LINEAR * speed_m_s))
         slerp = Slerp([0.0, 1.0], rotations)
-        period_s = self.world.control_period_s
+        period_s = self._tool.control_period_s
         n_ticks = max(1, int(np.ceil(duration_s / period_s)))
         fractions = np.arange(1, n_ticks + 1) / n_ticks
         positions = T_start[:3, 3] + fractions[:, None] * (T_goal[:3, 3] - T_start[:3, 3])
         orientations = slerp(fractions).as_matrix()  # all at once: a call per tick costs more
         try:
             for position, R in zip(positions, orientations, strict=True):
-                self.world.set_tool_target(transform(R, position))
-                self.world.advance(period_s)
-            self.world.set_tool_target(T_goal)
-            deadline_s = self.world.time_s + SETTLE_TIMEOUT_S
+                self._tool.set_tool_target(transform(R, position))
+                self._tool.advance(period_s)
+            self._tool.set_tool_target(T_goal)
+            deadline_s = self._tool.time_s + SETTLE_TIMEOUT_S
             while not self._arrived(T_goal):
-                if self.world.time_s > deadline_s:
+                if self._tool.time_s > deadline_s:
                     raise TimeoutError(f"SimArm.move_to: goal not reached in {SETTLE_TIMEOUT_S} s")
-                self.world.advance(period_s)
+                self._tool.advance(period_s)
         except BaseException:
-            self.world.stop_tool()
+            self._tool.stop_tool()
             raise
 
     def _arrived(self, T_goal: NDArray) -> bool:
-        T = self.world.tcp_matrix()
+        T = self._tool.tcp_matrix()
         position_error_m = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
         cos_angle = (np.trace(T[:3, :3].T @ T_goal[:3, :3]) - 1) / 2
         angle_rad = float(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
         return position_error_m < ARRIVED_M and angle_rad < ARRIVED_RAD
 
     def stop(self) -> None:
-        self.world.stop_tool()
+        self._tool.stop_tool()
 
     def disconnect(self) -> None:
         if self._connected:

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from perception.cameras import CameraNotConnectedError, RgbdCamera, RgbdFrame
+from estac.core.camera import CameraNotConnectedError, RgbdCamera, RgbdFrame
 
 # D435 colour stream at 848x480 (typical factory intrinsics; 69 x 42 deg field of view)
 D435_K_848x480 = np.array([[615.0, 0.0, 424.0], [0.0, 615.0, 240.0], [0.0, 0.0, 1.0]])

@@ -1,13 +1,13 @@
 """The simulated GelSight Mini: the gel view of the held head, rendered from the physics.
 
 The gel camera sits behind the sensing pad and looks along the pad normal at the head's flat
-face. When the head moves on the compliant pads by ``T_pad_head`` (``models.world``), the face
+face. When the head moves on the compliant pads by ``T_pad_head`` (``estac.models.world``), the face
 plane's image moves by the plane-induced homography of :func:`gel_homography`: in-plane slip
 becomes a shift at 0.0634 mm/px (320 x 240), twist about the normal an in-plane rotation,
-small tilts perspective terms. ``tactile.synthetic.render_gel_frame`` then renders the gel
+small tilts perspective terms. ``estac.tactile.synthetic.render_gel_frame`` then renders the gel
 texture through it with LED drift, noise and MJPEG artefacts. Those are what the Mini's
 driver delivers: it decodes the 3280x2464 stream at 1/8 scale, which leaves each pixel its
-8x8 block's quantised mean and no block edges (``tactile.synthetic.jpeg_dc_step``).
+8x8 block's quantised mean and no block edges (``estac.tactile.synthetic.jpeg_dc_step``).
 
 Timing: frames are captured every ``1 / frame_rate_hz`` (plus uniform jitter) of simulated
 time and become readable ``latency_s`` later. ``read()`` advances the shared world to the next
@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from models.world import SimWorld
-from tactile.sensor import DeviceNotConnectedError, SensorTimeout, TactileFrame, TactileSensor
-from tactile.synthetic import GEL_SHAPE, make_gel_texture, make_noise_field, render_gel_frame
+from estac.core.device import DeviceNotConnectedError
+from estac.models.catalogue import Grasp
+from estac.tactile.sensor import SensorTimeout, TactileFrame, TactileSensor
+from estac.tactile.synthetic import GEL_SHAPE, make_gel_texture, make_noise_field, render_gel_frame
 
 GELSIGHT_MINI_MM_PER_PX = 0.0634  # at 320 x 240
 
@@ -105,11 +107,27 @@ def _gel_texture(seed: int) -> NDArray[np.float32]:
     return texture
 
 
-class SimGelSight(TactileSensor):
-    """A ``TactileSensor`` whose frames show the held head on the pads of ``world``."""
+class GelPads(Protocol):
+    """What the simulated sensor may reach of the world (a ``SimWorld``): the clock and where
+    the held head sits on the pads. No ground truth of the target."""
 
-    def __init__(self, world: SimWorld, config: SimGelSightConfig | None = None) -> None:
-        self.world = world
+    grasp: Grasp
+
+    @property
+    def time_s(self) -> float: ...
+
+    def advance(self, dt_s: float) -> None: ...
+
+    def advance_to(self, t_s: float) -> None: ...
+
+    def head_offset_at(self, t_s: float) -> NDArray: ...
+
+
+class SimGelSight(TactileSensor):
+    """A ``TactileSensor`` whose frames show the held head on the pads of a simulated world."""
+
+    def __init__(self, world: GelPads, config: SimGelSightConfig | None = None) -> None:
+        self._pads = world
         self.config = config or SimGelSightConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._texture = _gel_texture(self.config.seed)
@@ -120,7 +138,7 @@ class SimGelSight(TactileSensor):
 
     def connect(self) -> None:
         self._connected = True
-        self._next_capture_s = self.world.time_s + self._interval_s()
+        self._next_capture_s = self._pads.time_s + self._interval_s()
 
     @property
     def is_connected(self) -> bool:
@@ -130,21 +148,21 @@ class SimGelSight(TactileSensor):
         self._connected = False
 
     def clock_s(self) -> float:
-        return self.world.time_s
+        return self._pads.time_s
 
     def read(self, timeout_s: float = 1.0) -> TactileFrame:
         if not self._connected:
             raise DeviceNotConnectedError("SimGelSight.read() before connect()")
         latency_s = self.config.latency_s
-        wait_s = self._next_capture_s + latency_s - self.world.time_s
+        wait_s = self._next_capture_s + latency_s - self._pads.time_s
         if wait_s > timeout_s:
-            self.world.advance(timeout_s)
+            self._pads.advance(timeout_s)
             raise SensorTimeout(f"no tactile frame within {timeout_s} s")
         if wait_s > 0:
-            self.world.advance_to(self._next_capture_s + latency_s)
+            self._pads.advance_to(self._next_capture_s + latency_s)
         capture_s = self._next_capture_s
         self._next_capture_s = capture_s + self._interval_s()
-        while self._next_capture_s + latency_s <= self.world.time_s:  # skip stale frames
+        while self._next_capture_s + latency_s <= self._pads.time_s:  # skip stale frames
             capture_s = self._next_capture_s
             self._next_capture_s = capture_s + self._interval_s()
         return TactileFrame(t_s=capture_s, image=self._render(capture_s))
@@ -156,8 +174,8 @@ class SimGelSight(TactileSensor):
     def _render(self, t_s: float) -> NDArray[np.uint8]:
         c = self.config
         H = gel_homography(
-            self.world.head_offset_at(t_s),
-            self.world.grasp.grip_width_m,
+            self._pads.head_offset_at(t_s),
+            self._pads.grasp.grip_width_m,
             mm_per_px=c.mm_per_px,
             camera_distance_m=c.camera_distance_m,
             shape=self._texture.shape,

@@ -13,13 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from models.catalogue import Symmetry
-
-
-def rot_z(angle_rad: float) -> NDArray:
-    """Rotation matrix (3, 3) about z."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+from estac.core.frames import rot_z
+from estac.models.catalogue import Symmetry
 
 
 def _maps_onto_itself(

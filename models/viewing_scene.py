@@ -13,9 +13,9 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from models.catalogue import InsertionObject
-from models.sim_camera import SimRgbdCamera
-from perception.cameras import backproject
+from estac.core.camera import backproject
+from estac.models.catalogue import InsertionObject
+from estac.models.sim_camera import SimRgbdCamera
 
 TABLE_HALF_SIZE_M = (0.5, 0.5, 0.02)
 OFFSCREEN_SIZE_PX = (1280, 960)  # framebuffer big enough for 848x480 D435 frames

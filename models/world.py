@@ -1,11 +1,12 @@
 """The simulated insertion world: one MuJoCo model stepped in simulated time.
 
 ``SimWorld`` owns the model and its data and is shared by the simulated devices
-(``models.sim_arm.SimArm``, ``models.sim_gelsight.SimGelSight``, ``models.sim_camera``): the
+(``estac.models.sim_arm.SimArm``, ``estac.models.sim_gelsight.SimGelSight``,
+``estac.models.sim_camera``): the
 arm sets the tool's target, the tactile sensor advances time frame by frame. The tool is a
 mocap body moved like UR servoL (:func:`servo_step`: first-order tracking with speed and
 acceleration limits, updated every ``ServoConfig.control_period_s``); the held object follows
-it through the gel compliance of ``models.scene``, so contact forces and gel slip come from
+it through the gel compliance of ``estac.models.scene``, so contact forces and gel slip come from
 the physics.
 
 What the devices may see: the tool (TCP) pose and the head's pose relative to the pads (what
@@ -23,9 +24,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from control.frames import invert, transform
-from models.catalogue import Grasp, InsertionObject
-from models.scene import (
+from estac.core.frames import invert, transform
+from estac.models.catalogue import Grasp, InsertionObject
+from estac.models.scene import (
     FINGER_BODY,
     HELD_BODY,
     TOOL_BODY,
@@ -45,7 +46,7 @@ class ServoConfig:
     """How the tool follows servo targets (UR servoL with lookahead ~0.06 s, gain ~100)."""
 
     # how often the tool pose is updated: a UR10's (CB-series) controller runs at 125 Hz, and
-    # the paper's servoL commands were for 1/125 s (NOTES.md)
+    # the paper's servoL commands were for 1/125 s (docs/simulation.md)
     control_period_s: float = 0.008
     tracking_time_constant_s: float = 0.03  # first-order lag towards the target
     max_speed_m_s: float = 0.25
@@ -152,7 +153,7 @@ class SimWorld:
         scene_config: SceneConfig | None = None,
         servo_config: ServoConfig | None = None,
     ) -> None:
-        """A world for ``obj``; ``pieces`` default to ``models.collision.collision_geometry``
+        """A world for ``obj``; ``pieces`` default to ``estac.models.collision.collision_geometry``
         (the object's own convex pieces, or its cached convex decomposition).
 
         ``T_world_tcp`` (the start tool pose) defaults to 20 mm above the opening, aligned;
@@ -168,7 +169,7 @@ class SimWorld:
             T_world_tcp = self.T_world_opening.copy()
             T_world_tcp[:3, 3] += 0.02 * T_world_tcp[:3, 2]
         if pieces is None:
-            from models.collision import collision_geometry
+            from estac.models.collision import collision_geometry
 
             pieces = collision_geometry(obj)
         chosen_grasp = grasp or obj.grasp
@@ -180,6 +181,7 @@ class SimWorld:
             obj, pieces, self.grasp, self.T_world_target, np.asarray(T_world_tcp), scene_config
         )
         self.model = spec.compile()
+        self.spec = spec  # the scene as built: ``spec.to_xml()`` is its MJCF (estac-assets scene)
         self.data = mujoco.MjData(self.model)
         log.debug(
             "world for %s: %d geoms, held part %.1f g", obj.object_id, self.model.ngeom,

@@ -22,10 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
-from models.catalogue import Symmetry
-from models.symmetry import rot_z
+from estac.core.frames import roll_yaw_pitch_deg, rot_z
+from estac.models.catalogue import Symmetry
 
 
 @dataclass(frozen=True)
@@ -86,7 +85,7 @@ def pose_error(
         key=lambda T: float(np.linalg.norm(T[:3, 3] - T_est[:3, 3])),
     )
     R_err = symmetric_rotation_error(T_gt[:3, :3].T @ T_est[:3, :3], symmetry)
-    roll, yaw, pitch = Rotation.from_matrix(R_err).as_euler("ZYX", degrees=True)
+    roll, yaw, pitch = roll_yaw_pitch_deg(R_err)
     trans = T_est[:3, 3] - T_gt[:3, 3]
     return PoseError(
         pitch_deg=float(pitch),

@@ -10,7 +10,7 @@ class MissingDependencyError(ImportError, RuntimeError):
     """An optional package is not installed.
 
     An ``ImportError`` for callers that test for one, and a ``RuntimeError`` so entry points
-    report it in one line (``pipeline.cli``).
+    report it in one line (``estac.pipeline.cli``).
     """
 
 

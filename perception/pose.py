@@ -1,7 +1,7 @@
 """6-DoF pose of the insertion target in the camera frame, behind one interface.
 
 ``PoseEstimator.estimate(frame, mask, model) -> PoseEstimate(T_cam_obj, score, time_s)``:
-``T_cam_obj`` places the target's assembled frame (``models.catalogue``) in the camera frame
+``T_cam_obj`` places the target's assembled frame (``estac.models.catalogue``) in the camera frame
 (OpenCV: x right, y down, z forward), ``score`` in [0, 1] says how well the posed mesh explains
 the depth image, ``time_s`` is the wall time of the call. Estimators are registered by name
 (``make_estimator("icp")``) for ``--estimator`` flags.
@@ -34,11 +34,12 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from control.frames import invert
-from models.catalogue import InsertionObject, Symmetry
-from perception.cameras import RgbdFrame, backproject
-from perception.optional import import_optional
-from perception.reproducible import seeded_open3d
+from estac.core.camera import RgbdFrame, backproject
+from estac.core.frames import invert
+from estac.core.registry import Registry
+from estac.models.catalogue import InsertionObject, Symmetry
+from estac.perception.optional import import_optional
+from estac.perception.reproducible import seeded_open3d
 
 log = logging.getLogger(__name__)
 reg = o3d.pipelines.registration
@@ -655,15 +656,11 @@ class FoundationPoseEstimator(PoseEstimator):
         return PoseEstimate(np.asarray(T_cam_obj, dtype=float), 1.0, time.perf_counter() - start_s)
 
 
-ESTIMATORS: dict[str, Callable[[], PoseEstimator]] = {
-    IcpPoseEstimator.name: IcpPoseEstimator,
-    FoundationPoseEstimator.name: FoundationPoseEstimator,
-}
+ESTIMATORS: Registry[Callable[[], PoseEstimator]] = Registry("pose estimator")
+ESTIMATORS.register(IcpPoseEstimator.name)(IcpPoseEstimator)
+ESTIMATORS.register(FoundationPoseEstimator.name)(FoundationPoseEstimator)
 
 
 def make_estimator(name: str) -> PoseEstimator:
     """A fresh estimator by registry name; unknown names list the valid ones."""
-    if name not in ESTIMATORS:
-        valid = ", ".join(ESTIMATORS)
-        raise LookupError(f"unknown pose estimator '{name}'; choose one of: {valid}")
     return ESTIMATORS[name]()

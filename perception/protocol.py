@@ -6,7 +6,7 @@ x, y in +-cube/2 and z in [near, near + cube]). Orientations are uniform on SO(3
 until the target's points all project inside the image (in front of the camera, with a
 margin) and the roll is at most ``max_roll_deg``.
 
-Roll, yaw, pitch of a camera are the Euler angles (the convention of ``perception.metrics``:
+Roll, yaw, pitch of a camera are the Euler angles (the convention of ``estac.perception.metrics``:
 ``R = Rz(roll) Ry(yaw) Rx(pitch)``) of its rotation relative to the reference camera that looks
 straight down the opening axis with its x along the opening's x: ``R_opening_ref =
 diag(1, -1, -1)``. Roll is the rotation about the optical axis.
@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
+from estac.core.frames import roll_yaw_pitch_deg
 
 R_OPENING_REFCAM = np.diag([1.0, -1.0, -1.0])
 
@@ -43,10 +45,8 @@ class ProtocolConfig:
 
 def camera_angles_deg(R_opening_cam: NDArray) -> tuple[float, float, float]:
     """(pitch, roll, yaw) of a camera relative to the reference camera (module docstring)."""
-    roll, yaw, pitch = Rotation.from_matrix(R_OPENING_REFCAM.T @ R_opening_cam).as_euler(
-        "ZYX", degrees=True
-    )
-    return float(pitch), float(roll), float(yaw)
+    roll, yaw, pitch = roll_yaw_pitch_deg(R_OPENING_REFCAM.T @ R_opening_cam)
+    return pitch, roll, yaw
 
 
 def projects_inside(

@@ -6,11 +6,13 @@
 ``DepthSegmenter`` is the classical fallback: the table is a dominant plane (RANSAC),
 what stands above it is clustered (DBSCAN), and the cluster at the prompt (or nearest the
 image centre) is the target. ``Sam2Segmenter`` wraps Meta's SAM2 when it is installed.
+Both are registered by name in ``SEGMENTERS`` (``--segmenter depth|sam2``).
 """
 
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,9 +22,10 @@ import open3d as o3d
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from perception.cameras import RgbdFrame, backproject
-from perception.optional import import_optional
-from perception.reproducible import seeded_open3d
+from estac.core.camera import RgbdFrame, backproject
+from estac.core.registry import Registry
+from estac.perception.optional import import_optional
+from estac.perception.reproducible import seeded_open3d
 
 Prompt = tuple[float, float]  # pixel (u, v): column, row
 
@@ -202,3 +205,32 @@ class Sam2Segmenter(Segmenter):
         if not mask.any():
             raise ValueError(f"SAM2 found no object at {click}")
         return mask
+
+
+@dataclass(frozen=True)
+class SegmenterOptions:
+    """What a registered segmenter may need beyond its name (the command-line flags)."""
+
+    sam2_checkpoint: Path | None = None  # --sam2-checkpoint: the SAM2 release's .pt file
+    sam2_config: str | None = None  # --sam2-config: its Hydra config name
+    device: str = "cpu"  # the torch device SAM2 runs on
+
+
+SEGMENTERS: Registry[Callable[[SegmenterOptions], Segmenter]] = Registry("segmenter")
+
+
+@SEGMENTERS.register("depth")
+def _depth_segmenter(options: SegmenterOptions) -> Segmenter:
+    return DepthSegmenter()
+
+
+@SEGMENTERS.register("sam2")
+def _sam2_segmenter(options: SegmenterOptions) -> Segmenter:
+    if options.sam2_checkpoint is None or options.sam2_config is None:
+        raise ValueError("--segmenter sam2 needs --sam2-checkpoint PATH and --sam2-config NAME")
+    return Sam2Segmenter(options.sam2_checkpoint, options.sam2_config, options.device)
+
+
+def make_segmenter(name: str, options: SegmenterOptions | None = None) -> Segmenter:
+    """A fresh segmenter by registry name; unknown names list the valid ones."""
+    return SEGMENTERS[name](options or SegmenterOptions())

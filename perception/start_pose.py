@@ -1,6 +1,6 @@
 """From the camera's estimate of the target to the ESC's start pose (the paper's theta0).
 
-Chain (``T_a_b`` = frame b in frame a, conventions of ``control.frames``)::
+Chain (``T_a_b`` = frame b in frame a, conventions of ``estac.core.frames``)::
 
     T_base_opening = T_base_tcp(at capture) @ T_tcp_cam (hand-eye) @ T_cam_target
                      @ T_target_opening
@@ -8,7 +8,7 @@ Chain (``T_a_b`` = frame b in frame a, conventions of ``control.frames``)::
     T_base_tcp     = T_base_tip @ inv(T_tcp_tip)
 
 The held part's tip frame has the opening frame's orientation when assembled
-(``models.catalogue``), so placing the tip frame on the opening frame aligns the part with
+(``estac.models.catalogue``), so placing the tip frame on the opening frame aligns the part with
 the hole. The paper starts with no stand-off (``standoff_m = 0``).
 """
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from control.frames import invert, matrix_to_ur_pose, ur_pose_to_matrix
+from estac.core.frames import invert, matrix_to_ur_pose, ur_pose_to_matrix
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ def start_pose(
     """The start TCP pose for an estimate ``T_cam_target`` taken at ``tcp_pose_at_capture``.
 
     ``T_tcp_cam`` is the hand-eye calibration; ``T_tcp_tip`` the held part's tip in the TCP
-    frame (identity when the TCP is set to the tip, as ``control.frames`` assumes).
+    frame (identity when the TCP is set to the tip, as ``estac.core.frames`` assumes).
     ``standoff_m`` (>= 0) keeps the tip that far out of the hole along the opening axis.
     """
     for name, T in (("T_cam_target", T_cam_target), ("T_target_opening", T_target_opening),

@@ -16,7 +16,7 @@ import json
 import sys
 from collections.abc import Sequence
 
-from pipeline.cli import add_common_arguments, run_tool
+from estac.pipeline.cli import add_common_arguments, run_tool
 
 # benchmark name -> module in pipeline.benchmarks
 BENCHMARKS: dict[str, str] = {
@@ -34,9 +34,9 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="benchmark", required=True, metavar="NAME")
     for name, module_name in BENCHMARKS.items():
         try:
-            module = importlib.import_module(f"pipeline.benchmarks.{module_name}")
+            module = importlib.import_module(f"estac.pipeline.benchmarks.{module_name}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"pipeline.benchmarks.{module_name}":
+            if exc.name != f"estac.pipeline.benchmarks.{module_name}":
                 raise
             continue  # not written yet
         doc = (module.__doc__ or name).strip().split("\n")[0]

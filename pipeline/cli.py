@@ -11,6 +11,11 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from estac.perception.segmentation import SegmenterOptions
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +36,30 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags every tool understands."""
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress at INFO")
     parser.add_argument("--debug", action="store_true", help="log at DEBUG, show tracebacks")
+
+
+def add_perception_arguments(parser: argparse.ArgumentParser) -> None:
+    """The camera stage's registered names: pose estimator and segmenter (with SAM2's files);
+    the registries refuse an unknown name in one line that lists the valid ones."""
+    from estac.perception.pose import ESTIMATORS
+    from estac.perception.segmentation import SEGMENTERS
+
+    parser.add_argument("--estimator", default="icp", metavar="NAME",
+                        help=f"pose estimator: {', '.join(ESTIMATORS)} (default: icp)")
+    parser.add_argument("--segmenter", default="depth", metavar="NAME",
+                        help=f"target segmenter: {', '.join(SEGMENTERS)} (default: depth; sam2 "
+                        "needs the two flags below)")
+    parser.add_argument("--sam2-checkpoint", type=Path, metavar="PATH",
+                        help="SAM2 checkpoint (.pt) for --segmenter sam2")
+    parser.add_argument("--sam2-config", metavar="NAME",
+                        help="SAM2 model config name, e.g. configs/sam2.1/sam2.1_hiera_s.yaml")
+
+
+def segmenter_options(args: argparse.Namespace) -> SegmenterOptions:
+    """The ``SegmenterOptions`` of ``add_perception_arguments``' flags."""
+    from estac.perception.segmentation import SegmenterOptions
+
+    return SegmenterOptions(sam2_checkpoint=args.sam2_checkpoint, sam2_config=args.sam2_config)
 
 
 def configure_logging(args: argparse.Namespace) -> None:

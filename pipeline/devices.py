@@ -7,8 +7,10 @@ for judging only: the controllers never see it.
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,11 +18,13 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from control.frames import invert, ur_pose_to_matrix
-from models.catalogue import InsertionObject
-from perception.cameras import RgbdCamera, RgbdFrame
-from tactile.sensor import TactileSensor
+from estac.control.arm import Arm
+from estac.control.ur10 import UR10Arm, UR10Config
+from estac.core.camera import RgbdCamera, RgbdFrame
+from estac.core.frames import invert, ur_pose_to_matrix
+from estac.core.registry import Registry
+from estac.models.catalogue import InsertionObject
+from estac.tactile.sensor import TactileSensor
 
 log = logging.getLogger(__name__)
 
@@ -119,12 +123,12 @@ def _random_target_pose(rng: np.random.Generator) -> NDArray:
 
 def build_sim_devices(obj: InsertionObject, seed: int) -> SimDevices:
     """A seeded MuJoCo world with the target at a random pose, the tool waiting aside, and a
-    wrist camera placed by the paper's protocol (``perception.protocol``)."""
-    from models.sim_arm import SimArm
-    from models.sim_camera import SimCameraConfig, SimRgbdCamera
-    from models.sim_gelsight import SimGelSight, SimGelSightConfig
-    from models.world import SimWorld
-    from perception.protocol import sample_camera_poses
+    wrist camera placed by the paper's protocol (``estac.perception.protocol``)."""
+    from estac.models.sim_arm import SimArm
+    from estac.models.sim_camera import SimCameraConfig, SimRgbdCamera
+    from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig
+    from estac.models.world import SimWorld
+    from estac.perception.protocol import sample_camera_poses
 
     rng = np.random.default_rng(seed)
     T_world_target = _random_target_pose(rng)
@@ -168,20 +172,84 @@ def load_hand_eye(path: str | Path) -> NDArray:
 
 
 def build_hardware_devices(
-    ur10_config: object,
+    ur10_config: UR10Config,
     gelsight_device: int | str,
     hand_eye_path: str | Path,
     prompt_px: tuple[float, float] | None = None,
 ) -> Devices:
     """UR10 over ur-rtde, a GelSight Mini, a RealSense; nothing connects until ``with``."""
-    from control.ur10 import UR10Arm
-    from perception.cameras import RealSenseCamera
-    from tactile.gelsight import GelSightMini, GelSightMiniConfig
+    from estac.perception.cameras import RealSenseCamera
+    from estac.tactile.gelsight import GelSightMini, GelSightMiniConfig
 
     return Devices(
-        arm=UR10Arm(ur10_config),  # type: ignore[arg-type]
+        arm=UR10Arm(ur10_config),
         tactile=GelSightMini(GelSightMiniConfig(device=gelsight_device)),
         camera=RealSenseCamera(),
         T_tcp_cam=load_hand_eye(hand_eye_path),
         prompt_px=prompt_px,
     )
+
+
+def add_device_arguments(parser: argparse.ArgumentParser) -> None:
+    """The device-set flags ``build_devices`` reads (the MuJoCo twin unless told otherwise)."""
+    group = parser.add_argument_group("hardware (default: the MuJoCo twin)")
+    group.add_argument("--robot", default="sim", metavar="NAME",
+                       help=f"device set: {', '.join(DEVICE_KINDS)} (default: sim, the twin; ur10: "
+                       "UR10, GelSight Mini, RealSense)")
+    group.add_argument("--robot-host", help="UR controller address (hostname or IP)")
+    group.add_argument(
+        "--tcp-offset", type=float, nargs=6, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
+        default=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        help="flange -> object tip, metres and rotation vector (default: the flange)",
+    )
+    group.add_argument("--gelsight", help="GelSight Mini: index, /dev/videoN or by-id name")
+    group.add_argument("--camera", choices=("sim", "realsense"), default="sim")
+    group.add_argument("--hand-eye", type=Path, help="JSON with the 4x4 T_tcp_cam (metres)")
+    group.add_argument("--prompt", type=float, nargs=2, metavar=("U", "V"),
+                       help="pixel on the target in the camera image (hardware)")
+
+
+def ur10_config_from_args(args: argparse.Namespace) -> UR10Config:
+    """``UR10Config`` from ``--robot-host`` and ``--tcp-offset``; ValueError names what lacks."""
+    if not args.robot_host:
+        raise ValueError("--robot-host is required to drive the UR10")
+    return UR10Config(host=args.robot_host, tcp_offset=tuple(args.tcp_offset))
+
+
+DeviceKind = Callable[[argparse.Namespace, InsertionObject, int, str], Devices]
+DEVICE_KINDS: Registry[DeviceKind] = Registry("device set")
+
+
+@DEVICE_KINDS.register("sim")
+def _sim_devices(
+    args: argparse.Namespace, obj: InsertionObject, seed: int, init_mode: str
+) -> Devices:
+    if args.camera != "sim" or args.gelsight:
+        raise ValueError("--camera realsense and --gelsight need --robot ur10")
+    return build_sim_devices(obj, seed)
+
+
+@DEVICE_KINDS.register("ur10")
+def _ur10_devices(
+    args: argparse.Namespace, obj: InsertionObject, seed: int, init_mode: str
+) -> Devices:
+    if init_mode != "vision":
+        raise ValueError(f"--init {init_mode} needs ground truth: simulation only")
+    ur10_config = ur10_config_from_args(args)
+    needed = (("--gelsight", args.gelsight), ("--hand-eye", args.hand_eye))
+    missing = [flag for flag, value in needed if not value]
+    if args.camera != "realsense":
+        missing.append("--camera realsense")
+    if missing:
+        raise ValueError(f"--robot ur10 also needs {', '.join(missing)}")
+    gelsight = int(args.gelsight) if args.gelsight.isdigit() else args.gelsight
+    prompt = tuple(args.prompt) if args.prompt else None
+    return build_hardware_devices(ur10_config, gelsight, args.hand_eye, prompt)
+
+
+def build_devices(
+    args: argparse.Namespace, obj: InsertionObject, seed: int, init_mode: str
+) -> Devices:
+    """The device set ``--robot`` names, from the flags of ``add_device_arguments``; starts
+    other than ``vision`` (``init_mode``) need ground truth, so only the twin takes them."""
+    return DEVICE_KINDS[args.robot](args, obj, seed, init_mode)

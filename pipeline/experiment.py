@@ -7,6 +7,7 @@ Examples::
     estac-experiment one-axis --workers 2 --out experiments/one-axis
     estac-experiment cma --ray auto                       # the same trials on a Ray cluster
     estac-experiment paper --workers 2                    # the full protocol, about 2 h
+    estac-experiment report experiments/paper --to docs/results.md   # the current tables
 
 Every trial is seeded from (preset, object, start, trial index), so a rerun repeats it. Each
 finished trial is appended to ``<out>/trials.csv`` at once; a rerun skips the trials already
@@ -14,6 +15,9 @@ there (key: preset, object, chamfer, start, trial index, controller), so an inte
 continues where it stopped. Then ``tables.md`` (the paper's layout, our numbers beside the
 paper's), ``success_vs_perturbation.png`` and ``insertion_times.png`` are written from every
 trial of the request found in the CSV.
+
+``report DIR`` runs nothing: it writes the tables of every trials CSV under ``DIR`` (one
+section per preset) into one Markdown file, ``--to`` (default ``DIR/results.md``).
 
 ``paper`` runs the paper's whole protocol (``PROTOCOL``) in one pool of workers, so no core
 idles between presets; each preset's trials and tables go to its own folder under ``--out``.
@@ -42,8 +46,8 @@ from typing import TextIO
 
 import numpy as np
 
-from control import CONTROLLERS
-from models.catalogue import (
+from estac.control.controllers import CONTROLLERS
+from estac.models.catalogue import (
     LOCK_IDS,
     PAPER_CHAMFER_MM,
     PAPER_IDS,
@@ -53,9 +57,9 @@ from models.catalogue import (
     get_object,
     list_objects,
 )
-from models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
-from pipeline import paper_results
-from pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
+from estac.models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
+from estac.pipeline import paper_results
+from estac.pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +122,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
 PROTOCOL = ("one-axis", "random-6dof", "vision", "cma")
 PROTOCOL_NAME = "paper"
 PROTOCOL_TARGET_H = 2.0  # on 2 cores (the issue's target)
+REPORT_NAME = "report"  # ``estac-experiment report DIR``: tables only, no trials
 
 
 def derive_seed(preset: str, object_id: str, init: str, trial: int) -> int:
@@ -187,7 +192,7 @@ def build_jobs(
 def start_theta(job: TrialJob) -> np.ndarray:
     """The start's offset from the true opening (task frame, m and rad), drawn from the seed
     for random starts; the trial then runs from exactly this offset."""
-    from pipeline.trial import InitSpec
+    from estac.pipeline.trial import InitSpec
 
     return InitSpec.parse(job.init.split()).start_theta(np.random.default_rng(job.seed))
 
@@ -212,8 +217,8 @@ def _trial_object(object_id: str, assets_dir: str | None, chamfer_mm: float) -> 
 def run_job(job: TrialJob) -> dict[str, object]:
     """Run one simulated trial and return its CSV row. A trial that raises a user-level
     error (perception failed, approach refused, ...) is a failed trial, not a failed run."""
-    from pipeline.devices import build_sim_devices
-    from pipeline.trial import InitSpec, TrialSpec, run_trial
+    from estac.pipeline.devices import build_sim_devices
+    from estac.pipeline.trial import InitSpec, TrialSpec, run_trial
 
     theta = start_theta(job)
     row: dict[str, object] = {
@@ -433,7 +438,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=epilog + "\n\n" + __doc__.split("\n", 2)[2],
     )
     add_common_arguments(parser)
-    parser.add_argument("name", metavar="NAME", help=f"the preset: {names}")
+    parser.add_argument("name", metavar="NAME", help=f"the preset: {names}; or {REPORT_NAME}")
+    parser.add_argument("folder", nargs="?", type=Path, metavar="DIR",
+                        help=f"{REPORT_NAME} only: the folder of a run's trials CSVs")
+    parser.add_argument("--to", type=Path, metavar="FILE",
+                        help=f"{REPORT_NAME} only: the Markdown file (default: DIR/results.md)")
     parser.add_argument("--objects", nargs="+", metavar="ID", help="only these catalogue ids")
     parser.add_argument("--trials", type=int, help="trials per condition (default: the preset's)")
     parser.add_argument("--controller", help=f"{', '.join(CONTROLLERS)} (default: the preset's)")
@@ -503,7 +512,7 @@ def _report_preset(
     stats: RunStats,
 ) -> dict[str, object]:
     """Write one preset's report from its CSV; returns its summary."""
-    from pipeline.experiment_report import summarise, write_report
+    from estac.pipeline.experiment_report import summarise, write_report
 
     wanted = {job.key for job in jobs}
     rows = [row for row in read_trials(csv_path) if trial_key(row) in wanted]
@@ -533,7 +542,43 @@ def _print_summary(args: argparse.Namespace, summary: dict, csv_path: Path) -> N
               f"{summary['projected_wall_h']:.1f} h")
 
 
+def write_results(folder: Path, to: Path) -> Path:
+    """``estac-experiment report``: every preset's tables found under ``folder``, in one file."""
+    from estac.pipeline.experiment_report import tables_markdown
+
+    csv_files = sorted(folder.rglob(CSV_NAME))
+    rows = [row for path in csv_files for row in read_trials(path)]
+    if not rows:
+        raise ValueError(f"{folder}: no trials ({CSV_NAME}) found under it")
+    by_preset: dict[str, list[dict[str, str]]] = {}
+    for row in rows:
+        by_preset.setdefault(row["preset"], []).append(row)
+    ordered = sorted(by_preset, key=lambda p: (list(PRESETS).index(p) if p in PRESETS else 99, p))
+    sections = [tables_markdown(preset, by_preset[preset]) for preset in ordered]
+    header = (f"# Results\n\nWritten by `estac-experiment report {folder}` from "
+              f"{len(rows)} trials in {len(csv_files)} file(s); every table below is regenerated "
+              "by that command, so edit nothing here by hand.\n\n")
+    to.parent.mkdir(parents=True, exist_ok=True)
+    to.write_text(header + "\n".join(_demoted(section) for section in sections))
+    return to
+
+
+def _demoted(markdown: str) -> str:
+    """One heading level down, so a preset's tables nest under the file's title."""
+    return "\n".join("#" + line if line.startswith("#") else line for line in markdown.split("\n"))
+
+
 def _body(args: argparse.Namespace) -> int:
+    if args.name == REPORT_NAME:
+        if args.folder is None:
+            raise ValueError(f"{REPORT_NAME} needs DIR, the folder of a run")
+        if not args.folder.is_dir():
+            raise ValueError(f"{args.folder}: no such folder")
+        written = write_results(args.folder, args.to or args.folder / "results.md")
+        print(f"estac-experiment {REPORT_NAME}: {written}")
+        return 0
+    if args.folder is not None or args.to is not None:
+        raise ValueError(f"DIR and --to belong to '{REPORT_NAME}' only")
     names = _preset_names(args.name)
     requests = [_request(args, name) for name in names]  # every argument checked first
     out_root = args.out or Path("experiments") / args.name

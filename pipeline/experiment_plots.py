@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import paper_results as paper
-from pipeline.experiment_report import (
+from estac.pipeline import paper_results as paper
+from estac.pipeline.experiment_report import (
     AXIS_UNITS,
     START_COLUMN,
     Row,

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import paper_results as paper
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS
+from estac.pipeline import paper_results as paper
 
 Row = dict[str, str]
 GROUP_COLUMNS = ("object", "chamfer_mm", "init", "controller")
@@ -24,7 +25,6 @@ START_COLUMN = {axis: f"start_{axis}_{unit}" for axis, unit in AXIS_UNITS.items(
 TIMEOUT = "timeout"
 PAPER_VISION_TE_MM = (1.0, 7.0)  # tab:vision_accuracy: per-axis translation errors, mean
 FLIP_DEG = 45.0  # a rotation error this large is a flip onto a near-symmetric pose
-STRAIN_DEAD_BAND_PX = 3.0  # strains below this read as 0 (the authors' tracker)
 
 
 @dataclass(frozen=True)
@@ -243,7 +243,7 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
         if source.startswith("parametric (estac lock"):
             locks = sorted({r["object"] for r in rows if r["geometry_source"] == source})
             notes.append(f"{n} trials on our parametric locks ({', '.join(locks)}; "
-                         "models.locks), not the paper's: their pins are spring-loaded slide "
+                         "estac.models.locks), not the paper's: their pins are spring-loaded slide "
                          "joints, L4's rotating detainer discs are not modelled (a static "
                          "keyway), and the real locks' friction and tolerances are unknown.")
         elif "stand-in" in source:
@@ -267,14 +267,15 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
             "and ICP registers the exact mesh (the paper: FoundationPose on real images).")
     strained = [float(r["max_strain_px"]) for r in rows if r["max_strain_px"]]
     if strained:
-        quiet = sum(s < STRAIN_DEAD_BAND_PX for s in strained)
+        deadband_px = PAPER_STRAIN_LIMITS.deadband_px
+        quiet = sum(s < deadband_px for s in strained)
         notes.append(
             f"Tactile: the tracked strain (synthetic gel images) peaked at a median "
             f"{np.median(strained):.1f} px per trial (max {max(strained):.1f} px, abort at "
             f"15 px); " + (
-                f"in {quiet} of {len(strained)} trials it never left the "
-                f"{STRAIN_DEAD_BAND_PX:g} px dead band, so there the ESC climbed on depth alone."
-                if quiet else f"it left the {STRAIN_DEAD_BAND_PX:g} px dead band in every trial."))
+                f"in {quiet} of {len(strained)} trials it never left the {deadband_px:g} px "
+                "dead band, so there the ESC climbed on depth alone."
+                if quiet else f"it left the {deadband_px:g} px dead band in every trial."))
     searched = sum(r["controller"] == "esc-search" for r in rows)
     if searched:
         notes.append(f"{searched} trials ran esc-search: the paper's ESC with our search on a "
@@ -311,7 +312,7 @@ PRESET_TABLES: dict[str, Callable[[Sequence[Row]], list[str]]] = {
 def tables_markdown(preset: str, rows: Sequence[Row]) -> str:
     lines = [f"# estac-experiment {preset}: simulation beside the paper", "",
              f"{len(rows)} trials. Paper numbers: real UR10, GelSight Mini, RealSense "
-             "(estac-paper.tex). Cells: ours / paper; '.' = not run here; '-' = none "
+             "(arXiv 2410.02595). Cells: ours / paper; '.' = not run here; '-' = none "
              "(no success, so no time).", ""]
     if preset in PRESET_TABLES:
         lines += ["## The paper's table", "", *PRESET_TABLES[preset](rows)]
@@ -353,7 +354,7 @@ def write_report(preset: str, rows: Sequence[Row], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     tables = out_dir / "tables.md"
     tables.write_text(tables_markdown(preset, rows))
-    from pipeline.experiment_plots import plot_insertion_times, plot_success_vs_perturbation
+    from estac.pipeline.experiment_plots import plot_insertion_times, plot_success_vs_perturbation
 
     written = [tables]
     for plot, name in ((plot_success_vs_perturbation, "success_vs_perturbation.png"),

@@ -1,8 +1,8 @@
 """The paper's published results as data, to print beside ours (``estac-experiment``).
 
-Transcribed from ``estac-paper.tex`` (tables ``table:merged_results``,
+Transcribed from the paper (arXiv 2410.02595; its LaTeX tables ``table:merged_results``,
 ``table:accuracyrandom``, ``tab:insertion_success_vision``) and the summary numbers in the
-text (NOTES.md "Results to compare against"). All of it is the real robot's.
+text (docs/experiments.md, "The paper's published figures"). All of it is the real robot's.
 
 Axes are the paper's and the task frame's: ``x`` and ``z`` lateral (mm), ``y`` the insertion
 axis, ``rx``/``ry``/``rz`` rotations about them (deg); the same names ``InitSpec.parse`` takes.

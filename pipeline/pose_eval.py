@@ -4,11 +4,11 @@ Example::
 
     estac-pose-eval --object 00015 --samples 100 --seed 0 --json
 
-For each sample a camera pose is drawn by the paper's protocol (``perception.protocol``), a
+For each sample a camera pose is drawn by the paper's protocol (``estac.perception.protocol``), a
 D435-like RGB-D frame is rendered (``--source sim``) or read from a BOP folder
 (``--replay DIR``, which needs ``scene_gt.json``), the target is segmented from depth
 (prompted at the projected opening, as an operator clicks it for SAM2) and its pose is
-estimated. Errors are those of ``perception.metrics``, symmetry-aware. Writes
+estimated. Errors are those of ``estac.perception.metrics``, symmetry-aware. Writes
 ``<out>/pose_eval.md``, ``pose_eval.csv`` (one row per sample) and ``pose_eval.png``.
 """
 
@@ -28,14 +28,20 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from models.catalogue import InsertionObject, Symmetry, get_object
-from models.symmetry import detect_symmetry
-from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
-from perception.metrics import add_or_adds_m, mean_std_abs, pose_error
-from perception.pose import ESTIMATORS, PoseEstimator, make_estimator
-from perception.protocol import camera_angles_deg, sample_camera_poses
-from perception.segmentation import DepthSegmenter, Segmenter
-from pipeline.cli import add_common_arguments, run_tool
+from estac.core.camera import RgbdFrame
+from estac.models.catalogue import InsertionObject, Symmetry, get_object
+from estac.models.symmetry import detect_symmetry
+from estac.perception.cameras import ReplayCamera, write_bop_folder
+from estac.perception.metrics import add_or_adds_m, mean_std_abs, pose_error
+from estac.perception.pose import PoseEstimator, make_estimator
+from estac.perception.protocol import camera_angles_deg, sample_camera_poses
+from estac.perception.segmentation import Segmenter, make_segmenter
+from estac.pipeline.cli import (
+    add_common_arguments,
+    add_perception_arguments,
+    run_tool,
+    segmenter_options,
+)
 
 log = logging.getLogger(__name__)
 
@@ -83,8 +89,8 @@ def _prompt(T_cam_target: NDArray, obj: InsertionObject, K: NDArray) -> tuple[fl
 
 def sim_samples(obj: InsertionObject, count: int, seed: int) -> Iterator[Sample]:
     """Rendered frames from protocol camera poses; the target stands on the table at the origin."""
-    from models.sim_camera import SimCameraConfig, SimRgbdCamera
-    from models.viewing_scene import build_viewing_scene
+    from estac.models.sim_camera import SimCameraConfig, SimRgbdCamera
+    from estac.models.viewing_scene import build_viewing_scene
 
     T_world_target = np.eye(4)
     model, data = build_viewing_scene(obj, T_world_target)
@@ -124,7 +130,7 @@ def target_symmetry(obj: InsertionObject) -> Symmetry:
     """The catalogue's symmetry, or, when it says none, the one the protocol's cameras see.
 
     The test runs on the surface visible from the protocol's range of elevations, all round
-    (``models.viewing_scene.visible_surface_points``): features only seen from the side or
+    (``estac.models.viewing_scene.visible_surface_points``): features only seen from the side or
     from below (such as notches at the foot of 00340's disc) cannot be told apart from above,
     so they do not break the symmetry the evaluation grants. A lock's symmetry is its
     keyway's, known by design: a turn that maps its body onto itself but not its keyway (the
@@ -132,7 +138,7 @@ def target_symmetry(obj: InsertionObject) -> Symmetry:
     """
     if obj.symmetry.order != 1 or obj.kind == "lock":
         return obj.symmetry
-    from models.viewing_scene import visible_surface_points
+    from estac.models.viewing_scene import visible_surface_points
 
     seen = detect_symmetry(visible_surface_points(obj), obj.T_target_opening,
                            SYMMETRY_TOLERANCE_M, percentile=SYMMETRY_PERCENTILE)
@@ -261,7 +267,7 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--object", required=True, help="catalogue id, e.g. 00015 or L1")
     parser.add_argument("--samples", type=int, default=100, help="camera poses (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of poses and noise")
-    parser.add_argument("--estimator", default="icp", help=f"one of {', '.join(ESTIMATORS)}")
+    add_perception_arguments(parser)
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--source", choices=["sim"], default="sim", help="rendered frames")
     source.add_argument("--replay", type=Path, metavar="DIR",
@@ -279,6 +285,7 @@ def _body(args: argparse.Namespace) -> int:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     obj = get_object(args.object)
     estimator = make_estimator(args.estimator)
+    segmenter = make_segmenter(args.segmenter, segmenter_options(args))
     points_obj = surface_points(obj.target_mesh, 20000, seed=0)
     symmetry = target_symmetry(obj)
     obj = dataclasses.replace(obj, symmetry=symmetry)  # the estimator's hypotheses use it too
@@ -288,7 +295,7 @@ def _body(args: argparse.Namespace) -> int:
         samples = replay_samples(args.replay, obj, args.samples)
     else:
         samples = sim_samples(obj, args.samples, args.seed)
-    results, kept = evaluate(samples, obj, estimator, DepthSegmenter(), symmetry, points_obj)
+    results, kept = evaluate(samples, obj, estimator, segmenter, symmetry, points_obj)
     summary = summarise(results, obj.object_id, args.estimator)
     out_dir = args.out or Path("pose_eval") / obj.object_id
     write_reports(out_dir, results, summary, symmetry)

@@ -1,7 +1,7 @@
 """Devices that record what passes through them: wrap a trial's devices to log every stream.
 
 Each wrapper forwards every call (and any other attribute) to the device it wraps and writes
-what it saw to a ``pipeline.recording.Recorder``, stamped on the tactile sensor's clock.
+what it saw to a ``estac.core.recording.Recorder``, stamped on the tactile sensor's clock.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from perception.cameras import RgbdCamera, RgbdFrame
-from pipeline.recording import Recorder
-from tactile.sensor import TactileFrame, TactileSensor
+from estac.control.arm import Arm
+from estac.core.camera import RgbdCamera, RgbdFrame
+from estac.core.recording import Recorder
+from estac.tactile.sensor import TactileFrame, TactileSensor
 
 Clock = Callable[[], float]
 

@@ -19,15 +19,25 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from perception.cameras import RgbdFrame
-from pipeline.cli import add_common_arguments, run_tool
-from pipeline.recording import Recording, read_recording
-from tactile.sensor import SensorTimeout
-from tactile.strain import StrainEstimator
+from estac.core.camera import RgbdFrame
+from estac.core.recording import Recording, read_recording
+from estac.pipeline.cli import (
+    add_common_arguments,
+    add_perception_arguments,
+    run_tool,
+    segmenter_options,
+)
+from estac.tactile.sensor import SensorTimeout
+from estac.tactile.strain import StrainEstimator
+
+if TYPE_CHECKING:
+    from estac.perception.pose import PoseEstimator
+    from estac.perception.segmentation import Segmenter
 
 
 def replay_strain(images: Sequence[NDArray]) -> NDArray:
@@ -54,17 +64,16 @@ def _strain_figures(replayed: NDArray, logged: NDArray) -> dict[str, object]:
     return figures
 
 
-def _replay_vision(recording: Recording, estimator_name: str) -> dict[str, float] | None:
+def _replay_vision(recording: Recording, estimator: PoseEstimator, segmenter: Segmenter,
+                   ) -> dict[str, float] | None:
     """The recorded camera frame through segmentation and pose estimation, vs the log.
 
-    Compared at the opening and symmetry-aware (``perception.metrics.pose_error``): an
+    Compared at the opening and symmetry-aware (``estac.perception.metrics.pose_error``): an
     estimate of a twin opening (00346's two holes) is the same assembly. Open3D's RANSAC is
     multi-threaded, so a busy machine may draw the other twin from the same frame.
     """
-    from models.catalogue import get_object
-    from perception.metrics import pose_error
-    from perception.pose import make_estimator
-    from perception.segmentation import DepthSegmenter
+    from estac.models.catalogue import get_object
+    from estac.perception.metrics import pose_error
 
     events = [m for _, m in recording.messages.get("/events", []) if m.get("phase") == "vision"]
     logged = [m for m in events if "T_cam_target" in m]
@@ -78,14 +87,16 @@ def _replay_vision(recording: Recording, estimator_name: str) -> dict[str, float
     metadata = recording.metadata
     obj = get_object(metadata["object"], chamfer_mm=metadata.get("chamfer_mm"))
     prompt = logged[-1]["prompt_px"]
-    mask = DepthSegmenter().segment(frame, None if prompt is None else tuple(prompt))
-    estimate = make_estimator(estimator_name).estimate(frame, mask, obj)
+    mask = segmenter.segment(frame, None if prompt is None else tuple(prompt))
+    estimate = estimator.estimate(frame, mask, obj)
     T_logged = np.asarray(logged[-1]["T_cam_target"], dtype=float)
     error = pose_error(estimate.T_cam_obj, T_logged, obj.T_target_opening, obj.symmetry)
     return {"te_mm_vs_logged": error.te_m * 1e3, "re_deg_vs_logged": error.re_deg}
 
 
-def replay_recording(path: Path, estimator_name: str) -> tuple[dict[str, object], NDArray, NDArray]:
+def replay_recording(
+    path: Path, estimator: PoseEstimator, segmenter: Segmenter
+) -> tuple[dict[str, object], NDArray, NDArray]:
     recording = read_recording(path)
     images = [image for _, image in recording.images("/tactile/image")]
     logged = np.array([m["strain_px"] for _, m in recording.messages.get("/insertion", [])])
@@ -94,14 +105,14 @@ def replay_recording(path: Path, estimator_name: str) -> tuple[dict[str, object]
                                   "truncated": recording.truncated,
                                   "object": recording.metadata.get("object")}
     figures.update(_strain_figures(replayed, logged))
-    figures["vision"] = _replay_vision(recording, estimator_name)
+    figures["vision"] = _replay_vision(recording, estimator, segmenter)
     results = recording.messages.get("/result", [])
     figures["result"] = results[-1][1] if results else None
     return figures, replayed, logged
 
 
 def replay_video(path: Path) -> tuple[dict[str, object], NDArray]:
-    from tactile.gelsight import GelSightMini, GelSightMiniConfig
+    from estac.tactile.gelsight import GelSightMini, GelSightMiniConfig
 
     images = []
     with GelSightMini(GelSightMiniConfig(device=str(path))) as sensor:
@@ -144,7 +155,7 @@ def _build_parser() -> argparse.ArgumentParser:
     add_common_arguments(parser)
     parser.add_argument("path", type=Path, help="an .mcap recording, a video file or a BOP folder")
     parser.add_argument("--object", help="catalogue id (BOP folders)")
-    parser.add_argument("--estimator", default="icp")
+    add_perception_arguments(parser)
     parser.add_argument("--plot", type=Path, help="strain replayed vs logged (PNG)")
     parser.add_argument("--json", action="store_true")
     return parser
@@ -155,16 +166,25 @@ def _body(args: argparse.Namespace) -> int:
     if path.is_dir():
         if not args.object:
             raise ValueError(f"{path} is a folder (BOP): --object is needed")
-        from pipeline import pose_eval
+        from estac.pipeline import pose_eval
 
         argv = ["--object", args.object, "--replay", str(path), "--estimator", args.estimator,
-                "--samples", "1000000"]
+                "--segmenter", args.segmenter, "--samples", "1000000"]
+        if args.sam2_checkpoint is not None:
+            argv += ["--sam2-checkpoint", str(args.sam2_checkpoint)]
+        if args.sam2_config is not None:
+            argv += ["--sam2-config", args.sam2_config]
         return pose_eval.main([*argv, "--json"] if args.json else argv)
     if not path.is_file():
         raise FileNotFoundError(f"nothing to replay at {path}")
     logged = np.array([])
     if path.suffix == ".mcap":
-        figures, replayed, logged = replay_recording(path, args.estimator)
+        from estac.perception.pose import make_estimator
+        from estac.perception.segmentation import make_segmenter
+
+        estimator = make_estimator(args.estimator)
+        segmenter = make_segmenter(args.segmenter, segmenter_options(args))
+        figures, replayed, logged = replay_recording(path, estimator, segmenter)
     else:
         figures, replayed = replay_video(path)
     if args.plot is not None:

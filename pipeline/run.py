@@ -23,14 +23,19 @@ from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from control import CONTROLLERS, ur10
-from control.insertion import IterationSample
-from models.catalogue import LOCK_IDS, PAPER_CHAMFER_MM, get_object, load_object_file
-from pipeline.cli import add_common_arguments, run_tool
-from pipeline.devices import Devices, build_hardware_devices, build_sim_devices
-from pipeline.recorded_devices import RecordedArm, RecordedCamera, RecordedTactile
-from pipeline.recording import Recorder
-from pipeline.trial import InitSpec, TrialResult, TrialSpec, run_trial
+from estac.control.controllers import CONTROLLERS
+from estac.control.insertion import IterationSample
+from estac.core.recording import Recorder
+from estac.models.catalogue import LOCK_IDS, PAPER_CHAMFER_MM, get_object, load_object_file
+from estac.pipeline.cli import (
+    add_common_arguments,
+    add_perception_arguments,
+    run_tool,
+    segmenter_options,
+)
+from estac.pipeline.devices import Devices, add_device_arguments, build_devices
+from estac.pipeline.recorded_devices import RecordedArm, RecordedCamera, RecordedTactile
+from estac.pipeline.trial import InitSpec, TrialResult, TrialSpec, run_trial
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--object-file", type=Path, help="a user object (YAML) to insert")
     parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--estimator", default="icp", help="pose estimator (icp, foundationpose)")
-    parser.add_argument("--controller", choices=CONTROLLERS, default="esc")
+    add_perception_arguments(parser)
+    parser.add_argument("--controller", default="esc", metavar="NAME",
+                        help=f"{', '.join(CONTROLLERS)} (default: esc)")
     parser.add_argument(
         "--chamfer-mm", type=float,
         help=f"chamfer on the opening and the tip (default: {PAPER_CHAMFER_MM} for AutoMate, "
@@ -65,14 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--record", type=Path, help="write every stream to this MCAP file")
     parser.add_argument("--plot", type=Path, help="write the control-signals figure (PNG)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    hardware = parser.add_argument_group("hardware (default: the MuJoCo twin)")
-    hardware.add_argument("--robot", choices=("sim", "ur10"), default="sim")
-    ur10.add_arguments(hardware)
-    hardware.add_argument("--gelsight", help="GelSight Mini: index, /dev/videoN or by-id name")
-    hardware.add_argument("--camera", choices=("sim", "realsense"), default="sim")
-    hardware.add_argument("--hand-eye", type=Path, help="JSON with the 4x4 T_tcp_cam (metres)")
-    hardware.add_argument("--prompt", type=float, nargs=2, metavar=("U", "V"),
-                          help="pixel on the target in the camera image (hardware)")
+    add_device_arguments(parser)
     return parser
 
 
@@ -81,7 +80,9 @@ def _spec(args: argparse.Namespace) -> TrialSpec:
         raise ValueError(f"--standoff-mm must be >= 0, got {args.standoff_mm}")
     return TrialSpec(
         seed=args.seed, init=InitSpec.parse(args.init), controller=args.controller,
-        estimator=args.estimator, max_time_s=args.max_time_s, standoff_m=args.standoff_mm * 1e-3,
+        estimator=args.estimator, segmenter=args.segmenter,
+        segmenter_options=segmenter_options(args), max_time_s=args.max_time_s,
+        standoff_m=args.standoff_mm * 1e-3,
     )
 
 
@@ -92,25 +93,6 @@ def _object(args: argparse.Namespace):
     if chamfer_mm is None and args.object not in LOCK_IDS:
         chamfer_mm = PAPER_CHAMFER_MM
     return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
-
-
-def _devices(args: argparse.Namespace, obj, spec: TrialSpec) -> Devices:
-    if args.robot == "sim":
-        if args.camera != "sim" or args.gelsight:
-            raise ValueError("--camera realsense and --gelsight need --robot ur10")
-        return build_sim_devices(obj, spec.seed)
-    if spec.init.mode != "vision":
-        raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
-    ur10_config = ur10.config_from_args(args)
-    needed = (("--gelsight", args.gelsight), ("--hand-eye", args.hand_eye))
-    missing = [flag for flag, value in needed if not value]
-    if args.camera != "realsense":
-        missing.append("--camera realsense")
-    if missing:
-        raise ValueError(f"--robot ur10 also needs {', '.join(missing)}")
-    gelsight = int(args.gelsight) if args.gelsight.isdigit() else args.gelsight
-    prompt = tuple(args.prompt) if args.prompt else None
-    return build_hardware_devices(ur10_config, gelsight, args.hand_eye, prompt)
 
 
 class ProgressPrinter:
@@ -148,6 +130,7 @@ def _metadata(args: argparse.Namespace, obj, spec: TrialSpec) -> dict[str, objec
         "chamfer_mm": obj.chamfer_mm, "spec": {
             "init": spec.init.mode, "init_theta": list(spec.init.theta_m_rad),
             "controller": spec.controller, "estimator": spec.estimator,
+            "segmenter": spec.segmenter,
             "max_time_s": spec.max_time_s, "standoff_m": spec.standoff_m,
         },
         "argv": sys.argv[1:], "versions": {"estac": estac_version, "mujoco": mujoco.__version__},
@@ -193,10 +176,10 @@ def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> Tr
 def _body(args: argparse.Namespace) -> int:
     spec = _spec(args)
     obj = _object(args)
-    devices = _devices(args, obj, spec)
+    devices = build_devices(args, obj, spec.seed, spec.init.mode)
     result = _run(args, devices, obj, spec)
     if args.plot is not None and spec.controller != "cma":  # the ESC's signals
-        from pipeline.plots import plot_control_signals
+        from estac.pipeline.plots import plot_control_signals
 
         plot_control_signals(result.series, args.plot, f"{obj.object_id} seed {spec.seed}")
     if args.json:

@@ -2,11 +2,11 @@
 
 Phases: **vision** (read an RGB-D frame, segment, estimate ``T_cam_target``; skipped for
 the ``aligned``/``random6dof``/``perturb`` starts, which need ground truth and so exist only
-in simulation), **start pose** (the held tip on the opening, ``perception.start_pose``),
+in simulation), **start pose** (the held tip on the opening, ``estac.perception.start_pose``),
 **approach** (guarded moves: 20 mm back along the axis, then the start), **insert** (the ESC
 or the CMA-ES baseline, ``control``), **judge** (ground truth, simulation only).
 
-Only :class:`Devices` differs between simulation and hardware (``pipeline.devices``).
+Only :class:`Devices` differs between simulation and hardware (``estac.pipeline.devices``).
 """
 
 from __future__ import annotations
@@ -21,18 +21,21 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from control import CONTROLLERS
-from control.cma_baseline import CmaConfig, run_cma_baseline
-from control.frames import TaskFrame, matrix_to_ur_pose
-from control.insertion import InsertionConfig, IterationSample, run_insertion
-from control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
-from control.search import SearchConfig
-from models.catalogue import InsertionObject
-from perception.metrics import pose_error
-from perception.pose import make_estimator
-from perception.segmentation import DepthSegmenter
-from perception.start_pose import start_pose
-from pipeline.devices import Devices
+from estac.control.controllers import CONTROLLERS
+from estac.control.insertion import InsertionConfig, IterationSample
+from estac.control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
+from estac.core.frames import TaskFrame, matrix_to_ur_pose
+from estac.models.catalogue import InsertionObject
+from estac.perception.metrics import pose_error
+from estac.perception.pose import ESTIMATORS, PoseEstimator, make_estimator
+from estac.perception.segmentation import (
+    SEGMENTERS,
+    Segmenter,
+    SegmenterOptions,
+    make_segmenter,
+)
+from estac.perception.start_pose import start_pose
+from estac.pipeline.devices import Devices
 
 log = logging.getLogger(__name__)
 
@@ -104,15 +107,17 @@ class TrialSpec:
 
     seed: int = 0
     init: InitSpec = field(default_factory=InitSpec)
-    controller: str = "esc"  # one of control.CONTROLLERS
-    estimator: str = "icp"
+    controller: str = "esc"  # a name in estac.control.controllers.CONTROLLERS
+    estimator: str = "icp"  # a name in estac.perception.pose.ESTIMATORS
+    segmenter: str = "depth"  # a name in estac.perception.segmentation.SEGMENTERS
+    segmenter_options: SegmenterOptions = field(default_factory=SegmenterOptions)
     max_time_s: float = 900.0  # insertion time budget, the sensor's clock
     standoff_m: float = 0.0  # start this far out of the hole along the axis (paper: 0)
 
     def __post_init__(self) -> None:
-        if self.controller not in CONTROLLERS:
-            choices = ", ".join(CONTROLLERS)
-            raise ValueError(f"controller must be one of {choices}, not {self.controller!r}")
+        for registry, name in ((CONTROLLERS, self.controller), (ESTIMATORS, self.estimator),
+                               (SEGMENTERS, self.segmenter)):
+            registry[name]  # an unknown name lists the valid ones
         if not (math.isfinite(self.max_time_s) and self.max_time_s > 0):
             raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
         if not (math.isfinite(self.standoff_m) and self.standoff_m >= 0):
@@ -157,18 +162,32 @@ class TrialResult:
 Progress = Callable[[str, dict[str, object]], None]  # phase, figures (numbers or arrays)
 
 
+@dataclass(frozen=True)
+class CameraStage:
+    """The registered segmenter and pose estimator of a vision start, built before anything
+    moves, so that a missing model or package stops the trial first."""
+
+    segmenter: Segmenter
+    estimator: PoseEstimator
+
+    @classmethod
+    def of(cls, spec: TrialSpec) -> CameraStage:
+        return cls(make_segmenter(spec.segmenter, spec.segmenter_options),
+                   make_estimator(spec.estimator))
+
+
 def _estimate_opening(
-    devices: Devices, obj: InsertionObject, spec: TrialSpec, progress: Progress
+    devices: Devices, obj: InsertionObject, camera_stage: CameraStage, progress: Progress
 ) -> tuple[NDArray, dict[str, float] | None]:
     """Vision: the opening's pose in the base frame, and its error when ground truth exists."""
     progress("vision", {})
     frame = devices.camera.read()
     tcp_at_capture = devices.arm.tcp_pose()
     prompt_px = devices.operator_click(frame)
-    mask = DepthSegmenter().segment(frame, prompt_px)
+    mask = camera_stage.segmenter.segment(frame, prompt_px)
     if not mask.any():
         raise PerceptionFailed("perception failed: the segmenter found no target in the view")
-    estimate = make_estimator(spec.estimator).estimate(frame, mask, obj)
+    estimate = camera_stage.estimator.estimate(frame, mask, obj)
     start = start_pose(estimate.T_cam_obj, obj.T_target_opening, devices.T_tcp_cam, tcp_at_capture)
     error = None
     truth = devices.ground_truth_T_cam_target(tcp_at_capture)
@@ -192,12 +211,14 @@ class StartPlan:
 
 def plan_start(
     devices: Devices, obj: InsertionObject, spec: TrialSpec, rng: np.random.Generator,
-    progress: Progress,
+    progress: Progress, camera_stage: CameraStage | None,
 ) -> StartPlan:
-    """Where the insertion starts: on the estimated opening (vision) or perturbed from the
-    true one (simulation), backed off along the axis by the stand-off."""
+    """Where the insertion starts: on the opening that ``camera_stage`` estimates (vision) or
+    perturbed from the true one (simulation), backed off along the axis by the stand-off."""
     if spec.init.mode == "vision":
-        T_base_opening, error = _estimate_opening(devices, obj, spec, progress)
+        if camera_stage is None:
+            raise ValueError("a vision start needs its camera stage (CameraStage.of(spec))")
+        T_base_opening, error = _estimate_opening(devices, obj, camera_stage, progress)
         at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
         theta = np.array([0.0, -spec.standoff_m, 0.0, 0.0, 0.0, 0.0])
         frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
@@ -252,24 +273,13 @@ def _insert(
     devices: Devices, plan: StartPlan, obj: InsertionObject, spec: TrialSpec,
     callback: Callable[[IterationSample], bool | None],
 ) -> tuple[StopReason, dict[str, NDArray]]:
-    frame = plan.task_frame
     # d of the objective: the travel from the start to full depth
-    search = SearchConfig() if spec.controller == "esc-search" else None
     depth_m = obj.depth_m + plan.standoff_m
     config = InsertionConfig(depth_m, safety=SafetyConfig.for_depth(depth_m),
-                             timeout_s=spec.max_time_s, search=search)
-    if spec.controller == "cma":
-        cma_config = CmaConfig(config)
-        cma = run_cma_baseline(devices.arm, devices.tactile, cma_config, frame)
-        strain_px = (cma.objective - cma.insertion_error_m) / cma_config.strain_weight_m_per_px
-        series = {"theta": cma.theta, "objective": cma.objective,
-                  "insertion_error_m": cma.insertion_error_m, "strain_px": strain_px}
-        return cma.reason, series
-    result = run_insertion(devices.arm, devices.tactile, config, frame, callback=callback)
-    series = {name: getattr(result, name) for name in (
-        "t_s", "strain_px", "theta_measured", "insertion_error_m", "objective", "theta_hat",
-        "theta_command", "clamped", "highpass", "lowpass")}
-    return result.reason, series
+                             timeout_s=spec.max_time_s)
+    controller = CONTROLLERS[spec.controller]
+    run = controller(devices.arm, devices.tactile, config, plan.task_frame, callback)
+    return run.reason, run.series
 
 
 def run_trial(
@@ -283,7 +293,8 @@ def run_trial(
     wall_start = time.monotonic()
     report: Progress = progress or (lambda phase, figures: None)
     rng = np.random.default_rng(spec.seed)
-    plan = plan_start(devices, obj, spec, rng, report)
+    camera_stage = CameraStage.of(spec) if spec.init.mode == "vision" else None
+    plan = plan_start(devices, obj, spec, rng, report, camera_stage)
     report("start", {
         "standoff_mm": plan.standoff_m * 1e3,
         "T_base_task": plan.task_frame.T_base_task,

@@ -34,7 +34,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from tactile.sensor import DeviceNotConnectedError, SensorTimeout, TactileFrame, TactileSensor
+from estac.core.device import DeviceNotConnectedError
+from estac.tactile.sensor import SensorTimeout, TactileFrame, TactileSensor
 
 __all__ = [
     "GelSightMini",

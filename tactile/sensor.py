@@ -12,9 +12,7 @@ from dataclasses import dataclass
 
 from numpy.typing import NDArray
 
-from tactile.device import Device, DeviceNotConnectedError
-
-__all__ = ["DeviceNotConnectedError", "SensorTimeout", "TactileFrame", "TactileSensor"]
+from estac.core.device import Device
 
 
 class SensorTimeout(TimeoutError):

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from tactile.tracker import HomographyTracker
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS, StrainLimits
+from estac.tactile.tracker import HomographyTracker
 
 
 def strain_px(corners: NDArray, corners0: NDArray) -> float:
@@ -42,22 +43,17 @@ class StrainEstimator:
 
     ``template`` is the first frame after grasping (grey or BGR, any size the tracker
     accepts); ``margin`` the patch margin per side; readings with raw strain below
-    ``deadband_px`` read 0; readings above ``abort_px`` are flagged ``over_limit``.
+    ``limits.deadband_px`` read 0; readings above ``limits.abort_px`` are flagged ``over_limit``.
     """
 
     def __init__(
         self,
         template: NDArray,
         margin: float = 0.1,
-        deadband_px: float = 3.0,
-        abort_px: float = 15.0,
+        limits: StrainLimits = PAPER_STRAIN_LIMITS,
     ) -> None:
-        if not (math.isfinite(deadband_px) and deadband_px >= 0):
-            raise ValueError(f"deadband_px must be >= 0, got {deadband_px}")
-        if not (math.isfinite(abort_px) and abort_px > deadband_px):
-            raise ValueError(f"abort_px must exceed deadband_px ({deadband_px}), got {abort_px}")
-        self.deadband_px = deadband_px
-        self.abort_px = abort_px
+        self.deadband_px = limits.deadband_px
+        self.abort_px = limits.abort_px
         self._tracker = HomographyTracker(template, margin)
 
     @property

@@ -8,7 +8,7 @@ thousandth of a pixel; sensor effects (LED gain/bias drift, noise, JPEG) are app
 
 JPEG comes two ways. A frame passed through an encode/decode at its own size shows 8x8 blocks
 of its own pixels: a harsh test of a tracker. The GelSight Mini's 3280x2464 stream, decoded at
-1/8 scale as ``tactile.gelsight`` does, shows none: that decode keeps only each block's DC
+1/8 scale as ``estac.tactile.gelsight`` does, shows none: that decode keeps only each block's DC
 coefficient, so a pixel is its block's mean, quantised (:func:`jpeg_dc_step`).
 
 Everything here is a pure function of its arguments (randomness comes from the ``seed`` or the
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from tactile.tracker import homography_from_corners, patch_corners
+from estac.tactile.tracker import homography_from_corners, patch_corners
 
 GEL_SHAPE: tuple[int, int] = (240, 320)  # (rows, cols) of a tactile frame
 _MARKER_SPACING_PX = 26.0  # marker grid pitch at 320x240 (GelSight Mini: ~1.6 mm)

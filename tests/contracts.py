@@ -19,9 +19,10 @@ import itertools
 import numpy as np
 import pytest
 
-from control.arm import Arm
-from control.frames import matrix_to_ur_pose, ur_pose_to_matrix
-from tactile.sensor import DeviceNotConnectedError, TactileFrame, TactileSensor
+from estac.control.arm import Arm
+from estac.core.device import DeviceNotConnectedError
+from estac.core.frames import matrix_to_ur_pose, ur_pose_to_matrix
+from estac.tactile.sensor import TactileFrame, TactileSensor
 
 _MOVE_SPEED_M_S = 0.01
 _MOVE_TOLERANCE_M = 0.0005
@@ -35,7 +36,7 @@ def _offset(pose: np.ndarray, dx_m: float) -> np.ndarray:
 
 
 class ArmContract:
-    """What ``control.arm.Arm`` promises. Needs a fixture ``arm``: a fresh unconnected arm."""
+    """What ``estac.control.arm.Arm`` promises. Needs a fixture ``arm``: a fresh unconnected arm."""
 
     @pytest.fixture
     def connected(self, arm: Arm):
@@ -104,7 +105,8 @@ class ArmContract:
 
 
 class TactileSensorContract:
-    """What ``tactile.sensor.TactileSensor`` promises. Needs a fixture ``sensor`` (unconnected)."""
+    """What ``TactileSensor`` (``estac.tactile.sensor``) promises. Needs a fixture ``sensor``
+    (unconnected)."""
 
     n_reads = 3
 

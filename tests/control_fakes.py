@@ -1,6 +1,6 @@
 """A small fake world for the control loops: a chamfered hole with a lateral offset.
 
-Task frame coordinates (``control.frames``): +y is the insertion. The surface the tip can
+Task frame coordinates (``estac.core.frames``): +y is the insertion. The surface the tip can
 reach along y depends on the lateral misalignment e = x - x_hole: full depth inside the
 clearance, a linear chamfer beyond it, the flat face (y = 0) further out. The tip follows the
 commanded x and angles exactly and the commanded y down to the surface; pressing beyond the
@@ -8,7 +8,7 @@ surface compresses the gel, which is the strain (so strain grows with lateral mi
 while pressing). Rotations are free here (the analytic ESC tests cover them).
 
 The tactile fake encodes the world's strain into a small uint8 image, and ``DecodingStrain``
-(a test double of ``tactile.strain.StrainEstimator``) reads it back with the paper's 3 px
+(a test double of ``estac.tactile.strain.StrainEstimator``) reads it back with the paper's 3 px
 deadband, so the loop under test gets its strain through the same image -> estimator path.
 """
 
@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from control.arm import Arm
-from control.frames import TaskFrame
-from tactile.sensor import DeviceNotConnectedError, SensorTimeout, TactileFrame, TactileSensor
+from estac.control.arm import Arm
+from estac.core.device import DeviceNotConnectedError
+from estac.core.frames import TaskFrame
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS
+from estac.tactile.sensor import SensorTimeout, TactileFrame, TactileSensor
 
 START_POSE = np.array([0.5, 0.1, 0.25, 0.0, math.pi, 0.0])  # tip pointing down
 INSERTION_AXIS_BASE = np.array([0.0, 0.0, -1.0])  # insert downwards
@@ -178,19 +180,19 @@ class FakeTactile(_Connection, TactileSensor):
 
 class RenderedTactile(FakeTactile):
     """Renders a synthetic gel image shifted by strain / 2 px (a pure shift s reads 2|s|), for
-    the real ``tactile.strain.StrainEstimator``. Small frames keep the tests fast."""
+    the real ``estac.tactile.strain.StrainEstimator``. Small frames keep the tests fast."""
 
     shape = (120, 160)
 
     def __init__(self, world: HoleWorld, **kwargs) -> None:
         super().__init__(world, **kwargs)
-        from tactile.synthetic import make_gel_texture
+        from estac.tactile.synthetic import make_gel_texture
 
         self._texture = make_gel_texture(world.seed, self.shape)
         self._rng = np.random.default_rng(world.seed)
 
     def image(self, strain_px: float) -> NDArray:
-        from tactile.synthetic import render_gel_frame
+        from estac.tactile.synthetic import render_gel_frame
 
         H = np.array([[1.0, 0.0, strain_px / 2.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
         return render_gel_frame(self._texture, H, noise_sigma=1.0, jpeg_quality=None, rng=self._rng)
@@ -202,15 +204,15 @@ class Reading:
 
 
 class DecodingStrain:
-    """Test double of ``tactile.strain.StrainEstimator``: decodes what ``FakeTactile`` wrote."""
+    """Test double of ``estac.tactile.strain.StrainEstimator``: decodes ``FakeTactile``'s code."""
 
-    deadband_px = 3.0
+    deadband_px = PAPER_STRAIN_LIMITS.deadband_px
 
     def __init__(self, template: NDArray) -> None:
         self.template = template
 
     def update(self, image: NDArray) -> Reading:
-        from tactile.tracker import TrackingLost
+        from estac.tactile.tracker import TrackingLost
 
         if image[1, 0] == _LOST:
             raise TrackingLost("patch lost")

@@ -14,11 +14,11 @@ import pytest
 import trimesh
 from numpy.typing import NDArray
 
-from models.catalogue import InsertionObject
-from models.sim_camera import SimCameraConfig, SimRgbdCamera
-from models.viewing_scene import build_viewing_scene
-from perception.cameras import RgbdCamera, RgbdFrame, backproject
-from perception.protocol import sample_camera_poses
+from estac.core.camera import RgbdCamera, RgbdFrame, backproject
+from estac.models.catalogue import InsertionObject
+from estac.models.sim_camera import SimCameraConfig, SimRgbdCamera
+from estac.models.viewing_scene import build_viewing_scene
+from estac.perception.protocol import sample_camera_poses
 
 
 def looking_down(height_m: float, x_m: float = 0.0, y_m: float = 0.0) -> NDArray:
@@ -71,7 +71,7 @@ def render_protocol_samples(obj: InsertionObject, count: int, seed: int) -> list
 
 
 class RgbdCameraContract:
-    """What ``perception.cameras.RgbdCamera`` promises. Needs a fixture ``camera``: a fresh,
+    """What ``estac.core.camera.RgbdCamera`` promises. Needs a fixture ``camera``: a fresh,
     unconnected camera whose frames are ``expected_size`` (width, height)."""
 
     expected_size = (848, 480)

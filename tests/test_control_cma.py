@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
 
-from control.cma_baseline import CmaConfig, Evaluation, cma_search, run_cma_baseline
-from control.insertion import InsertionConfig
-from control.safety import StopReason
+from estac.control.cma_baseline import CmaConfig, Evaluation, cma_search, run_cma_baseline
+from estac.control.insertion import InsertionConfig
+from estac.control.safety import StopReason
 
 pytest.importorskip("cma")
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from control.esc import (
+from estac.control.esc import (
     AXES,
     EscConfig,
     ExtremumSeekingController,

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from control.frames import (
+from estac.core.frames import (
     TaskFrame,
     euler_to_matrix,
     matrix_to_euler,

@@ -1,4 +1,6 @@
-"""The insertion loop in a fake chamfered-hole world: success, every stop path, the final stop."""
+"""The insertion loop: success through the real strain estimator (rendered gel images in a
+fake chamfered-hole world, and the MuJoCo twin), every stop path and the final stop in the fake
+world with a decoding strain double."""
 
 from __future__ import annotations
 
@@ -16,10 +18,10 @@ from control_fakes import (
     task_frame,
 )
 
-from control.insertion import InsertionConfig, InsertionResult, run_insertion
-from control.safety import SafetyConfig, StopReason
+from estac.control.insertion import InsertionConfig, InsertionResult, run_insertion
+from estac.control.safety import SafetyConfig, StopReason
 
-pytest.importorskip("tactile.tracker")  # the loop recognises tracking loss by its exception
+pytest.importorskip("estac.tactile.tracker")  # the loop recognises tracking loss by its exception
 
 
 class TestFakeArmContract(ArmContract):
@@ -56,12 +58,24 @@ def run(
 
 @pytest.mark.parametrize(("x_hole_m", "seed"), [(0.001, 3), (-0.0015, 1)])
 def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
+    """Through the real ``StrainEstimator`` on rendered gel images (the default strain
+    factory), not the decoding double: the loop sees only the tracked strain and the pose."""
+    pytest.importorskip("estac.tactile.strain")
     world = HoleWorld(x_hole_m=x_hole_m, seed=seed)
-    result, arm = run(world)
+    arm, tactile = FakeArm(world), RenderedTactile(world)
+    with arm, tactile:
+        result = run_insertion(
+            arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0), task_frame()
+        )
     assert result.reason is StopReason.SUCCESS and result.success
     assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
     assert abs(result.y_measured_m[-1] - world.depth_m) < 0.0005
-    assert result.strain_px.max() > 0.0  # it found the hole by pressing on the chamfer
+    # it found the hole by pressing on the chamfer, and the tracker's strain follows the
+    # world's press (deadband aside) within a pixel
+    truth_px = np.array(tactile.strain_px_sent)
+    pressed = truth_px > 3.5
+    assert pressed.sum() >= 3 and result.strain_px.max() > 3.0
+    np.testing.assert_allclose(result.strain_px[pressed], truth_px[pressed], atol=1.0)
     assert np.all(np.diff(result.t_s) > 0.0) and result.t_s[0] == 0.0
     n = len(result.t_s)
     for name in ("theta_hat", "theta_command", "theta_measured", "lowpass"):
@@ -71,21 +85,36 @@ def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
     assert arm.calls[-1] == "stop"
 
 
-def test_inserts_with_the_real_strain_estimator_on_rendered_gel_images():
-    pytest.importorskip("tactile.strain")
-    world = HoleWorld(x_hole_m=0.0008, depth_m=0.003, seed=3)
-    arm, tactile = FakeArm(world), RenderedTactile(world)
-    with arm, tactile:
-        result = run_insertion(
-            arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0), task_frame()
+def test_inserts_a_lock_in_the_mujoco_twin_on_the_strain_tracked_from_rendered_gel_images():
+    """L4 from an aligned start: SimArm's measured TCP and SimGelSight's rendered frames
+    through the real ``StrainEstimator`` are all the loop sees; ground truth only judges."""
+    pytest.importorskip("mujoco")
+    from estac.core.frames import TaskFrame
+    from estac.core.strain_limits import PAPER_STRAIN_LIMITS
+    from estac.models.catalogue import get_object
+    from estac.models.sim_arm import SimArm
+    from estac.models.sim_gelsight import SimGelSight
+    from estac.models.world import SimWorld
+
+    obj = get_object("L4")  # parametric: a disc-detainer lock, 20 mm deep
+    world = SimWorld(obj, T_world_tcp=np.asarray(obj.T_target_opening, dtype=float))
+    start = world.ground_truth()
+    assert abs(start.insertion_depth_m) < 1e-4 and start.lateral_error_m < 1e-4  # at the mouth
+    arm, gel = SimArm(world), SimGelSight(world)
+    with arm, gel:
+        frame = TaskFrame.from_opening(world.T_world_opening, arm.tcp_pose())
+        config = InsertionConfig(
+            obj.depth_m, safety=SafetyConfig.for_depth(obj.depth_m), timeout_s=200.0
         )
-    assert result.reason is StopReason.SUCCESS
-    assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
-    # the tracker's strain follows the world's press (deadband aside) within a pixel
-    truth_px = np.array(tactile.strain_px_sent)
-    pressed = truth_px > 3.5
-    assert pressed.sum() >= 3
-    np.testing.assert_allclose(result.strain_px[pressed], truth_px[pressed], atol=1.0)
+        result = run_insertion(arm, gel, config, frame)
+    end = world.ground_truth()
+    assert result.reason is StopReason.SUCCESS and result.success
+    assert end.insertion_depth_m > obj.depth_m - 0.0015 and end.lateral_error_m < 0.001
+    assert abs(result.y_measured_m[-1] - end.insertion_depth_m) < 0.001  # measured = true
+    # the key touched the keyway on the way in: the tracker read strain above the deadband,
+    # and never near the abort
+    limits = PAPER_STRAIN_LIMITS
+    assert limits.deadband_px < np.nanmax(result.strain_px) < limits.abort_px
 
 
 def test_strain_above_the_limit_aborts_and_backs_off():

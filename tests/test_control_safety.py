@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.frames import TaskFrame
-from control.safety import (
+from estac.control.safety import (
     ARENA_PAST_DEPTH_M,
     GuardedArm,
     SafetyConfig,
     SafetyEnvelope,
     StopReason,
 )
+from estac.core.frames import TaskFrame
 
 CONFIG = SafetyConfig()
 LOWER, UPPER = CONFIG.arena()

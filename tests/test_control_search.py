@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
 
-from control.insertion import InsertionConfig, run_insertion
-from control.safety import StopReason
-from control.search import SearchConfig, SpiralSearch, spiral_offset_m, twist_offset_rad
+from estac.control.insertion import InsertionConfig, run_insertion
+from estac.control.safety import StopReason
+from estac.control.search import SearchConfig, SpiralSearch, spiral_offset_m, twist_offset_rad
 
 PITCH_M, RADIUS_M = 0.0005, 0.0035
 

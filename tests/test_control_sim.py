@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.frames import TaskFrame
-from control.insertion import InsertionConfig, run_insertion
-from control.safety import SafetyConfig, StopReason
+from estac.control.insertion import InsertionConfig, run_insertion
+from estac.control.safety import SafetyConfig, StopReason
+from estac.core.frames import TaskFrame
 
 
 def test_wiggles_an_offset_chamfered_pin_into_its_block():
-    from models.parametric import stand_in
-    from models.sim_arm import SimArm
-    from models.sim_gelsight import SimGelSight
-    from models.world import SimWorld
+    from estac.models.parametric import stand_in
+    from estac.models.sim_arm import SimArm
+    from estac.models.sim_gelsight import SimGelSight
+    from estac.models.world import SimWorld
 
     obj = stand_in("00015", chamfer_mm=1.0)
     T_world_opening = np.asarray(obj.T_target_opening, dtype=float)

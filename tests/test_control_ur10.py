@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from contracts import ArmContract
 
-from control.ur10 import UR10Arm, UR10Config, add_arguments, config_from_args
+from estac.control.ur10 import UR10Arm, UR10Config
+from estac.pipeline.devices import add_device_arguments, ur10_config_from_args
 
 TCP_OFFSET = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
 START_POSE = [0.45, -0.2, 0.3, 0.0, 3.14, 0.0]
@@ -170,13 +171,14 @@ def test_unreachable_host_is_one_clear_connection_error():
 
 def test_config_from_the_command_line():
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_device_arguments(parser)
     args = parser.parse_args(
         ["--robot-host", "10.0.0.7", "--tcp-offset", "0", "0", "0.2", "0", "0", "0"]
     )
-    assert config_from_args(args) == UR10Config(host="10.0.0.7", tcp_offset=(0, 0, 0.2, 0, 0, 0))
+    expected = UR10Config(host="10.0.0.7", tcp_offset=(0, 0, 0.2, 0, 0, 0))
+    assert ur10_config_from_args(args) == expected
     with pytest.raises(ValueError, match="--robot-host"):
-        config_from_args(parser.parse_args([]))
+        ur10_config_from_args(parser.parse_args([]))
 
 
 @pytest.mark.hardware

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from models import catalogue, collision, locks
-from models.automate import surface_points, vertical_crossings
-from models.catalogue import PAPER_IDS, UnknownObjectError, get_object, list_objects
+from estac.models import catalogue, collision, locks
+from estac.models.automate import surface_points, vertical_crossings
+from estac.models.catalogue import PAPER_IDS, UnknownObjectError, get_object, list_objects
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
 needs_meshes = pytest.mark.skipif(

@@ -17,14 +17,15 @@ import pytest
 import trimesh
 import yaml
 
-from models import assets, catalogue, chamfer, collision, fit_play
-from models.catalogue import get_object, load_object_file
+from estac.models import catalogue, chamfer, collision, fit_play
+from estac.models.catalogue import get_object, load_object_file
+from estac.pipeline import assets as assets_cli
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
 needs_meshes = pytest.mark.skipif(
     not (SHARED / "00190").is_dir(), reason="AutoMate meshes not in ../shared/automate"
 )
-RELEASED_CHAMFERED = {("00015", "held")}  # the released 00015 plug's tip is chamfered (README)
+RELEASED_CHAMFERED = {("00015", "held")}  # the released 00015 plug's tip is chamfered (AutoMate)
 AUTOMATE_IDS = [
     "00190",
     *(pytest.param(i, marks=pytest.mark.slow) for i in catalogue.PAPER_IDS),
@@ -130,7 +131,7 @@ def test_clearance_check_fails_on_a_funnel(tmp_path, monkeypatch):
 
 
 def test_trim_overlaps_cuts_a_hull_that_bulges_into_the_plug(user_object):
-    from models.parametric import bore, hull, round_outline
+    from estac.models.parametric import bore, hull, round_outline
 
     target = bore(3.6e-3, round_outline(9e-3), 0.0, 0.02, sides=24)
     phi = np.pi / 24  # the first sector's middle: a hull bridging a concave stretch
@@ -205,14 +206,14 @@ def test_play_needs_closed_meshes_as_released(user_object):
 
 def test_estac_assets_play_prints_the_table_and_refuses_bad_input(user_object, tmp_path, capsys):
     spec = tmp_path / "peg.yaml"  # the fixture's file
-    assert assets.main(["play", "--object-file", str(spec), "--samples", "500"]) == 0
+    assert assets_cli.main(["play", "--object-file", str(spec), "--samples", "500"]) == 0
     out = capsys.readouterr().out
     assert "meshes/pieces" in out and "the pieces narrow the fit by up to" in out
-    assert assets.main(["play"]) == 2
+    assert assets_cli.main(["play"]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
-    assert assets.main(["play", "nonesuch"]) == 2
+    assert assets_cli.main(["play", "nonesuch"]) == 2
     assert "nonesuch" in capsys.readouterr().err
-    assert assets.main(["play", "L1"]) == 2
+    assert assets_cli.main(["play", "L1"]) == 2
     assert "construction" in capsys.readouterr().err
 
 

@@ -11,8 +11,9 @@ import pytest
 import trimesh
 import yaml
 
-from models import assets, catalogue, collision
-from models.catalogue import load_object_file
+from estac.models import assets, catalogue, collision
+from estac.models.catalogue import load_object_file
+from estac.pipeline import assets as assets_cli
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
 
@@ -126,7 +127,7 @@ def test_fetch_rejects_a_wrong_sha256_and_leaves_nothing(tmp_path, capsys):
     manifest = write_manifest(tmp_path / "manifest.json", files, corrupt=bad)
     dest = tmp_path / "dest"
     argv = ["--manifest", str(manifest), "fetch", "--mirror", mirror.as_uri(), "--dest", str(dest)]
-    assert assets.main(argv) == 2
+    assert assets_cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("estac-assets: error: sha256 mismatch for 00001/asset_socket.obj")
     assert len(err.splitlines()) == 1
@@ -157,9 +158,9 @@ def test_shipped_manifest_pins_upstream_and_covers_the_paper_ids():
 
 def test_cli_path_and_list_label_stand_ins(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(catalogue.ASSETS_ENV, str(tmp_path))
-    assert assets.main(["path"]) == 0
+    assert assets_cli.main(["path"]) == 0
     assert capsys.readouterr().out.strip() == str(tmp_path)
-    assert assets.main(["list"]) == 0
+    assert assets_cli.main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split("\t")[0] for line in lines] == catalogue.list_objects()
     for line in lines[:5]:

@@ -11,16 +11,17 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from control.frames import matrix_to_ur_pose
-from models.automate import grasp_frame
-from models.catalogue import InsertionObject, Symmetry
-from models.scene import ContactConfig, GraspCompliance
-from models.sim_arm import SimArm
-from models.sim_gelsight import SimGelSight, SimGelSightConfig, gel_homography
-from models.world import ServoConfig, SimWorld, servo_step
-from tactile.sensor import DeviceNotConnectedError, SensorTimeout
-from tactile.strain import StrainEstimator
-from tactile.tracker import apply_homography
+from estac.core.device import DeviceNotConnectedError
+from estac.core.frames import matrix_to_ur_pose
+from estac.models.automate import grasp_frame
+from estac.models.catalogue import InsertionObject, Symmetry
+from estac.models.scene import ContactConfig, GraspCompliance
+from estac.models.sim_arm import SimArm
+from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig, gel_homography
+from estac.models.world import ServoConfig, SimWorld, servo_step
+from estac.tactile.sensor import SensorTimeout
+from estac.tactile.strain import StrainEstimator
+from estac.tactile.tracker import apply_homography
 
 HOLE_M, PEG_M, DEPTH_M, BLOCK_M, PEG_LENGTH_M = 0.0104, 0.010, 0.015, 0.04, 0.04
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.bench import main
+from estac.pipeline.bench import main
 
 
 def test_bench_sim_reports_speed_in_wiggling_contact(

@@ -4,7 +4,7 @@ pushed straight along the axis; is blocked when started 2 mm off (the hole is re
 The paper's five ids run as their parametric stand-ins and the locks as built (convex by
 construction, fast). A user's YAML object (a peg and a socket mesh) is decomposed with CoACD
 (~12 s, into a temporary cache); the AutoMate meshes take 15-80 s each and are opt-in (slow).
-The off-axis check holds the grasp's rotation stiff (NOTES.md: on a soft grasp a part tilts
+The off-axis check holds the rotation stiff (docs/simulation.md: on a soft grasp a part tilts
 over the rim). Lock faces that slope toward the keyway funnel a key started 2 mm off into it
 on the sloping side, so locks are checked in the directions where the face does not (found
 with this very test; see BLOCKED_DIRECTIONS).
@@ -19,8 +19,8 @@ import pytest
 import trimesh
 from test_models_world import check_steps_and_renders
 
-from control.frames import matrix_to_ur_pose
-from models.catalogue import (
+from estac.core.frames import matrix_to_ur_pose
+from estac.models.catalogue import (
     LOCK_IDS,
     PAPER_IDS,
     InsertionObject,
@@ -28,10 +28,10 @@ from models.catalogue import (
     get_object,
     load_object_file,
 )
-from models.parametric import stand_in
-from models.scene import GraspCompliance, SceneConfig
-from models.sim_arm import SimArm
-from models.world import SimWorld
+from estac.models.parametric import stand_in
+from estac.models.scene import GraspCompliance, SceneConfig
+from estac.models.sim_arm import SimArm
+from estac.models.world import SimWorld
 
 OFFSET_M = 0.002
 DEPTH_TOLERANCE_M = 5e-4  # the paper's success criterion

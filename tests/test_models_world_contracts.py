@@ -6,9 +6,9 @@ import pytest
 from contracts import ArmContract, TactileSensorContract
 from test_models_world import peg_in_hole
 
-from models.sim_arm import SimArm
-from models.sim_gelsight import SimGelSight
-from models.world import SimWorld
+from estac.models.sim_arm import SimArm
+from estac.models.sim_gelsight import SimGelSight
+from estac.models.world import SimWorld
 
 
 def _world() -> SimWorld:

@@ -12,10 +12,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from models.catalogue import LOCK_IDS, PAPER_IDS, get_object
-from perception.pose import IcpPoseEstimator
-from perception.segmentation import DepthSegmenter
-from pipeline.pose_eval import evaluate, sim_samples, surface_points, target_symmetry
+from estac.models.catalogue import LOCK_IDS, PAPER_IDS, get_object
+from estac.perception.pose import IcpPoseEstimator
+from estac.perception.segmentation import DepthSegmenter
+from estac.pipeline.pose_eval import evaluate, sim_samples, surface_points, target_symmetry
 
 SAMPLES = 10
 

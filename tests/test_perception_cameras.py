@@ -10,19 +10,19 @@ import pytest
 import trimesh
 from perception_scenes import RgbdCameraContract, fake_pyrealsense2, looking_down
 
-from models.catalogue import InsertionObject
-from models.sim_camera import SimCameraConfig, SimRgbdCamera
-from models.viewing_scene import build_viewing_scene
-from perception.cameras import (
+from estac.core.recording import Recorder
+from estac.models.catalogue import InsertionObject
+from estac.models.sim_camera import SimCameraConfig, SimRgbdCamera
+from estac.models.viewing_scene import build_viewing_scene
+from estac.perception.cameras import (
     RealSenseCamera,
     RealSenseConfig,
     ReplayCamera,
     ReplayFinished,
     write_bop_folder,
 )
-from perception.optional import MissingDependencyError
-from pipeline.recorded_devices import RecordedCamera
-from pipeline.recording import Recorder
+from estac.perception.optional import MissingDependencyError
+from estac.pipeline.recorded_devices import RecordedCamera
 
 BOX_SIZE_M = (0.04, 0.02, 0.01)
 BOX_OFFSET_M = (0.01, 0.0, 0.005)  # the box spans x -0.01..0.03, y -0.01..0.01, z 0..0.01

@@ -8,9 +8,9 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from models.catalogue import Symmetry
-from models.symmetry import _maps_onto_itself, detect_symmetry, detect_twins
-from perception.metrics import (
+from estac.models.catalogue import Symmetry
+from estac.models.symmetry import _maps_onto_itself, detect_symmetry, detect_twins
+from estac.perception.metrics import (
     add_m,
     add_or_adds_m,
     adds_m,

@@ -12,11 +12,12 @@ import trimesh
 from perception_scenes import render_protocol_samples
 from scipy.spatial.transform import Rotation
 
-from models.catalogue import InsertionObject, Symmetry, get_object
-from perception.cameras import ReplayCamera, RgbdFrame, write_bop_folder
-from perception.metrics import pose_error
-from perception.optional import MissingDependencyError
-from perception.pose import (
+from estac.core.camera import RgbdFrame
+from estac.models.catalogue import InsertionObject, Symmetry, get_object
+from estac.perception.cameras import ReplayCamera, write_bop_folder
+from estac.perception.metrics import pose_error
+from estac.perception.optional import MissingDependencyError
+from estac.perception.pose import (
     IcpConfig,
     IcpPoseEstimator,
     depth_discrepancy,
@@ -26,8 +27,8 @@ from perception.pose import (
     prepare_model,
     roll_alternatives,
 )
-from perception.reproducible import seeded_open3d
-from perception.segmentation import DepthSegmenter
+from estac.perception.reproducible import seeded_open3d
+from estac.perception.segmentation import DepthSegmenter
 
 # 00320: a plate without symmetry; 00296: a part on a boss, 2-fold about the opening axis
 CASES = {"00320": Symmetry(1), "00296": Symmetry(2)}

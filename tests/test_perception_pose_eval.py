@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from models.catalogue import InsertionObject, Symmetry, get_object
-from pipeline.pose_eval import main, target_symmetry
+from estac.models.catalogue import InsertionObject, Symmetry, get_object
+from estac.pipeline.pose_eval import main, target_symmetry
 
 JSON_KEYS = {"object", "samples", "estimator", "rot_err_deg", "trans_err_m", "re_deg_median",
              "te_mm_median", "within_basin", "time_s_median"}

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from control.frames import matrix_to_ur_pose, ur_pose_to_matrix
-from models.sim_camera import D435_K_848x480
-from perception.protocol import (
+from estac.core.frames import matrix_to_ur_pose, ur_pose_to_matrix
+from estac.models.sim_camera import D435_K_848x480
+from estac.perception.protocol import (
     ProtocolConfig,
     camera_angles_deg,
     projects_inside,
     sample_camera_poses,
 )
-from perception.start_pose import start_pose
+from estac.perception.start_pose import start_pose
 
 T_WORLD_OPENING = np.eye(4)
 T_WORLD_OPENING[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()

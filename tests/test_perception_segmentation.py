@@ -8,12 +8,12 @@ import pytest
 import trimesh
 from perception_scenes import looking_down, target_mask
 
-from models.catalogue import InsertionObject
-from models.sim_camera import SimRgbdCamera
-from models.viewing_scene import build_viewing_scene
-from perception.cameras import RgbdFrame
-from perception.optional import MissingDependencyError
-from perception.segmentation import DepthSegmenter, DepthSegmenterConfig, Sam2Segmenter
+from estac.core.camera import RgbdFrame
+from estac.models.catalogue import InsertionObject
+from estac.models.sim_camera import SimRgbdCamera
+from estac.models.viewing_scene import build_viewing_scene
+from estac.perception.optional import MissingDependencyError
+from estac.perception.segmentation import DepthSegmenter, DepthSegmenterConfig, Sam2Segmenter
 
 
 def two_boxes() -> InsertionObject:

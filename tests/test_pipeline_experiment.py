@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline import paper_results as paper
-from pipeline.experiment import (
+from estac.pipeline import paper_results as paper
+from estac.pipeline.experiment import (
     COLUMNS,
     LOCK_CHAMFER_MM,
     PRESETS,
@@ -28,7 +28,7 @@ from pipeline.experiment import (
     start_theta,
     trial_key,
 )
-from pipeline.experiment_report import (
+from estac.pipeline.experiment_report import (
     group_stats,
     summarise,
     summary_lines,
@@ -212,7 +212,7 @@ def test_report_writes_tables_notes_and_plots(tmp_path):
                                          "insertion_times.png"}
     assert all(p.stat().st_size > 1000 for p in written)
     notes = (tmp_path / "tables.md").read_text().split("How the simulation differs")[1]
-    assert "parametric locks (L4; models.locks)" in notes
+    assert "parametric locks (L4; estac.models.locks)" in notes
     assert "3 of 6 trials ran out of time" in notes
     assert "in 3 of 6 trials it never left the 3 px dead band" in notes
     assert "3 trials ran esc-search" in notes  # beyond the paper, and said so
@@ -273,7 +273,7 @@ def test_paper_runs_the_whole_protocol_into_a_folder_per_preset(capsys, tmp_path
                     **{f"start_{axis}": 0.0 for axis in ("x_mm", "y_mm", "z_mm", "rx_deg",
                                                          "ry_deg", "rz_deg")})
 
-    monkeypatch.setattr("pipeline.experiment.run_job", fake_job)
+    monkeypatch.setattr("estac.pipeline.experiment.run_job", fake_job)
     argv = ["paper", "--objects", "L4", "--trials", "1", "--controller", "esc-search",
             "--workers", "1", "--out", str(tmp_path), "--json"]
     assert main(argv) == 0
@@ -309,3 +309,35 @@ def test_smoke_preset_runs_once_and_resumes(capsys, tmp_path):
     assert second["groups"] == first["groups"]
     assert (tmp_path / "tables.md").read_text().count("| 00296 | 0.707 | vision | esc |") == 1
     assert (tmp_path / "insertion_times.png").stat().st_size > 1000
+
+
+def _write_csv(path, rows) -> None:
+    import csv
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_report_gathers_every_presets_csv_into_one_file(capsys, tmp_path):
+    """``estac-experiment report DIR``: one section per preset, in the protocol's order, from
+    the rows found (vision written first, listed after one-axis)."""
+    _write_csv(tmp_path / "run" / "vision" / "trials.csv",
+               _trials(4, 1, preset="vision", object="L1", init="vision"))
+    _write_csv(tmp_path / "run" / "one-axis" / "trials.csv",
+               _trials(3, 2, init="perturb x=2.5"))
+    to = tmp_path / "docs" / "results.md"
+    assert main(["report", str(tmp_path / "run"), "--to", str(to)]) == 0
+    text = to.read_text()
+    assert text.startswith("# Results") and "from 7 trials in 2 file(s)" in text
+    one_axis = text.index("## estac-experiment one-axis")
+    vision = text.index("## estac-experiment vision")
+    assert one_axis < vision and "\n3 trials." in text and "\n4 trials." in text
+    assert str(to) in capsys.readouterr().out
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "no trials" in capsys.readouterr().err
+    assert main(["smoke", str(tmp_path)]) == 2  # DIR belongs to report alone

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pipeline.recording import Recorder, read_recording
+from estac.core.recording import Recorder, read_recording
 
 
 def _write_trial(path, n=40):

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.recording import Recorder
-from pipeline.replay import main, replay_strain
-from tactile.strain import strain_px
-from tactile.synthetic import press_and_wiggle_sequence
+from estac.core.recording import Recorder
+from estac.pipeline.replay import main, replay_strain
+from estac.tactile.strain import strain_px
+from estac.tactile.synthetic import press_and_wiggle_sequence
 
 N_FRAMES = 40
 

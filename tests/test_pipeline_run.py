@@ -8,16 +8,27 @@ import math
 import numpy as np
 import pytest
 
-from control.frames import TaskFrame, matrix_to_ur_pose
-from pipeline.devices import load_hand_eye
-from pipeline.recording import read_recording
-from pipeline.run import main
-from pipeline.trial import STANDOFF_STEP_M, START_CLEARANCE_M, InitSpec, start_standoff_m
+from estac.core.frames import TaskFrame, invert, matrix_to_ur_pose
+from estac.core.recording import read_recording
+from estac.core.strain_limits import PAPER_STRAIN_LIMITS
+from estac.pipeline.devices import load_hand_eye
+from estac.pipeline.run import main
+from estac.pipeline.trial import (
+    JUDGE_DEPTH_TOLERANCE_M,
+    JUDGE_LATERAL_TOLERANCE_M,
+    STANDOFF_STEP_M,
+    START_CLEARANCE_M,
+    InitSpec,
+    TrialSpec,
+    run_trial,
+    start_standoff_m,
+)
 
 JSON_KEYS = {
     "object", "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
     "true_depth_mm", "max_strain_px", "pose_error", "geometry_source",
 }
+DEPTH_00346_MM = 4.52  # the AutoMate mesh's, with the paper's chamfer
 
 
 def test_init_spec_parses_modes_and_perturbations_in_mm_and_deg():
@@ -47,8 +58,8 @@ def test_init_spec_errors_name_the_problem(words, message):
 
 def test_perturbed_starts_rest_clear_of_the_target():
     """L4's face slopes up away from the keyway: a start 2.5 mm aside must back off."""
-    from models.catalogue import get_object
-    from pipeline.devices import build_sim_devices
+    from estac.models.catalogue import get_object
+    from estac.pipeline.devices import build_sim_devices
 
     devices = build_sim_devices(get_object("L4"), seed=0)
     T_base_opening = devices.ground_truth_T_base_opening()
@@ -127,7 +138,7 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
     assert recording.images("/camera/depth_mm")[0][1].dtype == np.uint16
     assert recording.topic("/result")[0][1]["success"] is True
     # the recording replays: the tracker and the estimator give what the run logged
-    from pipeline.replay import main as replay_main
+    from estac.pipeline.replay import main as replay_main
 
     assert replay_main([str(record), "--json"]) == 0
     replay = json.loads(capsys.readouterr().out)
@@ -137,16 +148,25 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
 
 
 def test_cma_baseline_runs_the_same_trial_from_a_perturbed_start(capsys):
-    """The paper's CMA-ES baseline on a 2 deg twist: same devices, envelope and judge."""
+    """The paper's CMA-ES baseline on a 2 deg twist: same devices, envelope and judge. The twin
+    is deterministic for a seed and a start: this one goes in, in about 40 s simulated."""
     argv = ["--object", "00346", "--init", "perturb", "rz=2", "--controller", "cma",
             "--max-time-s", "120", "--json"]
-    code = main(argv)
+    assert main(argv) == 0  # inserted, confirmed by ground truth
     result = json.loads(capsys.readouterr().out)
-    assert code == (0 if result["success"] else 1)
+    assert JSON_KEYS <= set(result)
+    assert result["stop_reason"] == "success"
+    assert result["controller_success"] and result["success"]  # the judge agrees
     assert result["pose_error"] is None  # no vision in a perturbed start
-    assert result["stop_reason"] in {"success", "timeout", "strain_limit"}
-    assert result["max_strain_px"] >= 0.0
-    assert result["true_depth_mm"] > -5.0  # started at the mouth, not somewhere else
+    assert result["insertion_time_s"] < 120.0  # within the budget (the sensor clock)
+    # ground truth: at full depth on the hole's axis, where the measured TCP says it is
+    assert result["true_depth_mm"] > DEPTH_00346_MM - JUDGE_DEPTH_TOLERANCE_M * 1e3
+    assert result["true_lateral_mm"] < JUDGE_LATERAL_TOLERANCE_M * 1e3
+    assert abs(result["final_depth_mm"] - result["true_depth_mm"]) < 0.5
+    # tracked strain reached the baseline's objective (the twist pressed the gel), and the
+    # envelope never had to abort on it
+    limits = PAPER_STRAIN_LIMITS
+    assert limits.deadband_px < result["max_strain_px"] < limits.abort_px
 
 
 def test_vision_initialised_insertion_of_a_lock(capsys):
@@ -158,14 +178,47 @@ def test_vision_initialised_insertion_of_a_lock(capsys):
     assert result["max_strain_px"] > 3.0  # it touched the keyway on the way in
 
 
-def test_a_twin_hole_is_the_same_assembly(capsys):
+def test_a_twin_hole_is_the_same_assembly():
     """00346's plate maps onto itself under a half turn about its middle, which carries the
     hole onto its twin 11.9 mm away: this seed's estimate picks the twin and the ESC inserts
     there. That is the same assembly, judged a success, and the estimate a right one."""
-    assert main(["--object", "00346", "--seed", "1641098860", "--max-time-s", "60", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out)
-    assert result["controller_success"] and result["success"]
-    assert result["true_lateral_mm"] < 1.0 and result["pose_error"]["te_mm"] < 2.5
+    from estac.models.catalogue import PAPER_CHAMFER_MM, get_object
+    from estac.pipeline.devices import build_sim_devices
+
+    seed = 1  # its estimate lands on the twin (as 1641098860's did before Open3D was seeded)
+    obj = get_object("00346", chamfer_mm=PAPER_CHAMFER_MM)  # as estac-pipeline --object 00346
+    devices = build_sim_devices(obj, seed)
+    starts = []
+
+    def progress(phase, figures):
+        if phase == "start":
+            starts.append(figures["T_base_task"])  # origin: the start tip, on the estimate
+
+    with devices:
+        result = run_trial(devices, obj, TrialSpec(seed=seed, max_time_s=60.0), progress)
+    world = devices.world
+    T_world_hole, T_world_twin = (  # the base frame is the world's in the twin
+        world.T_world_target @ T for T in obj.symmetry.openings(obj.T_target_opening)
+    )
+    np.testing.assert_allclose(T_world_hole, world.T_world_opening)
+    twin_apart_m = np.linalg.norm(T_world_twin[:3, 3] - T_world_hole[:3, 3])
+    assert twin_apart_m == pytest.approx(0.0119, abs=3e-4)
+
+    def lateral_depth_mm(T_world_opening, p_world):
+        p = invert(T_world_opening) @ np.append(p_world, 1.0)
+        return float(np.hypot(p[0], p[1])) * 1e3, float(-p[2]) * 1e3
+
+    (T_base_task,) = starts
+    assert lateral_depth_mm(T_world_twin, T_base_task[:3, 3])[0] < 1.0  # the estimate: the twin
+    assert lateral_depth_mm(T_world_hole, T_base_task[:3, 3])[0] > 10.0
+    tip = world.ground_truth().T_world_tip[:3, 3]
+    lateral_twin_mm, depth_twin_mm = lateral_depth_mm(T_world_twin, tip)
+    assert lateral_depth_mm(T_world_hole, tip)[0] == pytest.approx(11.9, abs=1.0)  # not this hole
+    assert lateral_twin_mm < JUDGE_LATERAL_TOLERANCE_M * 1e3  # ... but on its twin's axis,
+    assert depth_twin_mm > DEPTH_00346_MM - JUDGE_DEPTH_TOLERANCE_M * 1e3  # at full depth
+    assert result.stop_reason == "success" and result.controller_success and result.success
+    assert result.true_lateral_mm == pytest.approx(lateral_twin_mm, abs=1e-6)  # judged there
+    assert result.pose_error is not None and result.pose_error["te_mm"] < 2.5  # symmetry-aware
 
 
 def test_the_spiral_search_finds_the_tubular_lock_off_its_flat_face(capsys):

@@ -12,17 +12,16 @@ import numpy as np
 import pytest
 from contracts import TactileSensorContract
 
-from tactile import gelsight
-from tactile.gelsight import (
+from estac.core.device import DeviceNotConnectedError
+from estac.tactile import gelsight
+from estac.tactile.gelsight import (
     GelSightMini,
     GelSightMiniConfig,
-    TactileFrame,
-    TactileSensor,
     decode_frame,
     reduction_factor,
 )
-from tactile.sensor import DeviceNotConnectedError, SensorTimeout
-from tactile.synthetic import make_gel_texture
+from estac.tactile.sensor import SensorTimeout
+from estac.tactile.synthetic import make_gel_texture
 
 FPS = 20.0
 
@@ -49,11 +48,6 @@ def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[np.ndarr
 def full_decode_reference(image: np.ndarray) -> np.ndarray:
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     return cv2.resize(grey, (320, 240), interpolation=cv2.INTER_AREA)
-
-
-def test_reexports_the_sensor_interface() -> None:
-    assert issubclass(GelSightMini, TactileSensor)
-    assert TactileFrame is gelsight.TactileFrame
 
 
 def test_video_file_replays_raw_buffers_at_reduced_scale(video) -> None:

@@ -9,9 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tactile.strain import StrainEstimator, StrainReading, strain_px
-from tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
-from tactile.tracker import TrackingLost, patch_corners
+from estac.core.strain_limits import StrainLimits
+from estac.tactile.strain import StrainEstimator, StrainReading, strain_px
+from estac.tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
+from estac.tactile.tracker import TrackingLost, patch_corners
 
 C0 = patch_corners((240, 320))
 
@@ -82,7 +83,8 @@ def test_strain_follows_ground_truth_through_a_press_and_wiggle() -> None:
 
 
 def test_custom_thresholds_and_reset(texture: np.ndarray) -> None:
-    estimator = StrainEstimator(frame_shifted(texture, 0, 0, 0), deadband_px=1.0, abort_px=3.0)
+    limits = StrainLimits(deadband_px=1.0, abort_px=3.0)
+    estimator = StrainEstimator(frame_shifted(texture, 0, 0, 0), limits=limits)
     moved = frame_shifted(texture, 0.6, 0.8, 1)
     reading = estimator.update(moved)
     assert reading.strain_px == pytest.approx(2.0, abs=0.05) and not reading.over_limit
@@ -101,6 +103,6 @@ def test_tracking_lost_propagates(texture: np.ndarray) -> None:
     "kwargs, field",
     [({"deadband_px": -1.0}, "deadband_px"), ({"abort_px": 2.0}, "abort_px")],
 )
-def test_bad_thresholds_name_the_field(texture: np.ndarray, kwargs: dict, field: str) -> None:
+def test_bad_thresholds_name_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field):
-        StrainEstimator(frame_shifted(texture, 0, 0, 0), **kwargs)
+        StrainLimits(**kwargs)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tactile.synthetic import (
+from estac.tactile.synthetic import (
     head_mask,
     jpeg_dc_step,
     make_gel_texture,
@@ -16,7 +16,7 @@ from tactile.synthetic import (
     spline_coefficients,
     warp_texture,
 )
-from tactile.tracker import apply_homography, patch_corners
+from estac.tactile.tracker import apply_homography, patch_corners
 
 
 def test_texture_is_deterministic_and_seeded() -> None:
@@ -148,7 +148,7 @@ def test_sequence_ground_truth() -> None:
 def test_fast_warp_moves_the_texture_where_the_tracker_finds_it() -> None:
     """The simulated sensor's bilinear warp: interpolation blur of under a grey level, and the
     tracker recovers the motion to a few hundredths of a pixel."""
-    from tactile.tracker import HomographyTracker, apply_homography
+    from estac.tactile.tracker import HomographyTracker, apply_homography
 
     texture = make_gel_texture(seed=4)
     H = np.array([[1.0, 0.002, 1.3], [-0.001, 1.0, -0.7], [0.0, 0.0, 1.0]])

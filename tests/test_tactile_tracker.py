@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
-from tactile.tracker import (
+from estac.tactile.synthetic import make_gel_texture, press_and_wiggle_sequence, render_gel_frame
+from estac.tactile.tracker import (
     HomographyTracker,
     TrackingLost,
     apply_homography,

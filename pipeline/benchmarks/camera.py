@@ -1,6 +1,6 @@
 """Camera stage speed: a simulated D435 frame (target <= 50 ms at 848x480 RGB-D) and one ICP
 pose estimate (target <= 0.5 s on one core). Both estimators run Open3D on one thread
-(``perception.reproducible``); pin the process too, ``taskset -c 0``, for numpy and the rest.
+(``estac.perception.reproducible``); pin the process too, ``taskset -c 0``, for numpy and the rest.
 
 Baselines in the same run: rendering the same RGB and depth images without the noise model
 (``SimRgbdCamera.render_ideal``, the floor the frame time cannot go below), and the textbook
@@ -22,21 +22,21 @@ import time
 import numpy as np
 import open3d as o3d
 
-from control.frames import invert
-from models.catalogue import get_object
-from perception.cameras import backproject
-from perception.metrics import pose_error
-from perception.pose import (
+from estac.core.camera import backproject
+from estac.core.frames import invert
+from estac.models.catalogue import get_object
+from estac.perception.metrics import pose_error
+from estac.perception.pose import (
     IcpConfig,
     IcpPoseEstimator,
     global_hypothesis,
     icp_point_to_plane,
     scene_coarse_cloud,
 )
-from perception.reproducible import seeded_open3d
-from perception.segmentation import DepthSegmenter
-from pipeline.benchmarks.timing import median_ms
-from pipeline.pose_eval import sim_samples, target_symmetry
+from estac.perception.reproducible import seeded_open3d
+from estac.perception.segmentation import DepthSegmenter
+from estac.pipeline.benchmarks.timing import median_ms
+from estac.pipeline.pose_eval import sim_samples, target_symmetry
 
 TARGET_FRAME_MS = 50.0
 TARGET_ESTIMATE_S = 0.5
@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> dict:
     samples = list(sim_samples(obj, args.samples, seed=0))
 
     # frame time: SimRgbdCamera.read() against rendering the same two images without noise
-    from models.sim_camera import SimRgbdCamera
-    from models.viewing_scene import build_viewing_scene
+    from estac.models.sim_camera import SimRgbdCamera
+    from estac.models.viewing_scene import build_viewing_scene
 
     model, data = build_viewing_scene(obj, np.eye(4))
     camera = SimRgbdCamera(model, data, np.linalg.inv(samples[0].T_cam_target))

@@ -22,9 +22,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from control.esc import EscConfig, ExtremumSeekingController
-from control.frames import TaskFrame, invert, transform
-from control.safety import SafetyEnvelope
+from estac.control.esc import EscConfig, ExtremumSeekingController
+from estac.control.safety import SafetyEnvelope
+from estac.core.frames import EULER_SEQUENCE, TaskFrame, invert, transform
 
 TARGET_US = 50.0
 
@@ -135,8 +135,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                 Rotation.from_rotvec(measured_pose[3:]).as_matrix(), measured_pose[:3]
             )
             T = T @ invert(T_task_tcp0)
-            np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_euler("XYZ")])
-            T = transform(Rotation.from_euler("XYZ", command[3:]).as_matrix(), command[:3])
+            np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_euler(EULER_SEQUENCE)])
+            T = transform(Rotation.from_euler(EULER_SEQUENCE, command[3:]).as_matrix(), command[:3])
             T = frame.T_base_task @ T @ T_task_tcp0
             np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
 

@@ -23,10 +23,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.benchmarks.timing import median_ms
-from tactile.gelsight import GelSightMini, GelSightMiniConfig, decode_frame, reduction_factor
-from tactile.strain import StrainEstimator
-from tactile.synthetic import make_gel_texture
+from estac.pipeline.benchmarks.timing import median_ms
+from estac.tactile.gelsight import GelSightMini, GelSightMiniConfig, decode_frame, reduction_factor
+from estac.tactile.strain import StrainEstimator
+from estac.tactile.synthetic import make_gel_texture
 
 SOURCE_SIZE = (3280, 2464)  # (w, h) of the Mini's MJPG stream
 OUTPUT_SIZE = (320, 240)

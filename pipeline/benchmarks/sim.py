@@ -8,7 +8,7 @@ For a lock and an AutoMate assembly, the tool is placed 1.5 mm off the axis (bey
 clearance) and lowered until the tip presses on the rim or chamfer with 2 N (or has slid half
 way in along a wall), then wiggled with the paper's dither (0.2 / 0.5 / 0.2 mm at 0.9 / 0.7 /
 0.83 Hz, 0.675 deg at 1.05 / 1.0 / 0.95 Hz), one servo command per tactile frame; every frame
-(15 Hz) is rendered by ``SimGelSight`` and tracked by ``tactile.strain.StrainEstimator``, as
+(15 Hz) is rendered by ``SimGelSight`` and tracked by ``estac.tactile.strain.StrainEstimator``, as
 in the insertion loop.
 
 - ``realtime_factor_*``: simulated seconds / wall seconds of that loop (target: >= 20), the
@@ -35,13 +35,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from control.frames import euler_to_matrix, matrix_to_ur_pose
-from models.catalogue import InsertionObject, get_object
-from models.sim_arm import SimArm
-from models.sim_camera import SimRgbdCamera
-from models.sim_gelsight import SimGelSight, SimGelSightConfig
-from models.world import SimWorld
-from tactile.strain import StrainEstimator
+from estac.core.frames import euler_to_matrix, matrix_to_ur_pose
+from estac.models.catalogue import InsertionObject, get_object
+from estac.models.sim_arm import SimArm
+from estac.models.sim_camera import SimRgbdCamera
+from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig
+from estac.models.world import SimWorld
+from estac.tactile.strain import StrainEstimator
 
 log = logging.getLogger(__name__)
 

@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from tactile.synthetic import SyntheticFrame, press_and_wiggle_sequence
-from tactile.tracker import HomographyTracker, apply_homography
+from estac.tactile.synthetic import SyntheticFrame, press_and_wiggle_sequence
+from estac.tactile.tracker import HomographyTracker, apply_homography
 
 # Tighter ECC criteria (1e-6, 100 iterations) cost ~35% more CPU here for the same RMSE.
 _ECC_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4)

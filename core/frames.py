@@ -1,4 +1,4 @@
-"""The task frame of an insertion and every pose conversion the controller needs.
+"""The project's geometry: frames, rotations and every pose conversion, in one place.
 
 Conventions (the only place they are defined):
 
@@ -16,7 +16,12 @@ Conventions (the only place they are defined):
   with ``T(theta) = [R_xyz(alpha, beta, gamma), (x, y, z)]``. theta = 0 is the start TCP pose,
   and as long as the task frame's origin is the start tip position, changing the angles turns
   the object about its tip without moving the tip.
-- Opening frame (``models.catalogue``): +z points out of the hole, so the insertion direction
+- Reported angles: pose errors and camera angles (``estac.perception.metrics``,
+  ``estac.perception.protocol``) are read as intrinsic z-y-x Euler angles (scipy ``"ZYX"``) and
+  named roll (about z, the camera's optical axis), yaw (about y) and pitch (about x), in
+  degrees, as the paper's pose-error table reports them. They describe an error; they never
+  command a pose.
+- Opening frame (``estac.models.catalogue``): +z points out of the hole, so the insertion direction
   is -z_opening. ``task_pose_from_opening`` maps it to a task frame with
   x_task = x_opening, y_task = -z_opening, z_task = y_opening.
 """
@@ -29,8 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
-EULER_SEQUENCE = "XYZ"  # intrinsic x-y-z, as scipy names it (the tests compare against scipy)
+EULER_SEQUENCE = "XYZ"  # theta's angles: intrinsic x-y-z, as scipy names it
+REPORTED_EULER_SEQUENCE = "ZYX"  # reported errors: roll, yaw, pitch (module docstring)
 
 # Rotation of the task frame in the opening frame: columns are x_task, y_task, z_task.
 R_OPENING_TASK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -83,6 +90,18 @@ def matrix_to_rotvec(R: NDArray) -> NDArray:
     if sin_half < 1e-12:
         return 2.0 * v
     return 2.0 * math.atan2(sin_half, w) / sin_half * v
+
+
+def rot_z(angle_rad: float) -> NDArray:
+    """Rotation matrix (3, 3) about z."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def roll_yaw_pitch_deg(R: NDArray) -> tuple[float, float, float]:
+    """Rotation matrix (3, 3) -> the reported (roll, yaw, pitch) in degrees (module docstring)."""
+    roll, yaw, pitch = Rotation.from_matrix(R).as_euler(REPORTED_EULER_SEQUENCE, degrees=True)
+    return float(roll), float(yaw), float(pitch)
 
 
 def euler_to_matrix(angles_rad: NDArray) -> NDArray:

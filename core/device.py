@@ -1,6 +1,6 @@
 """The base of every device interface: the tactile sensor, the arm and the RGB-D camera.
 
-It lives in ``tactile``, the project's foundation package, so that every other package can
+It lives in ``estac.core``, the bottom layer, so that the device interfaces of every package
 build on it without importing one another.
 """
 
