@@ -7,7 +7,8 @@ found it grew the perturbations until the gel was at risk). Each candidate is re
 small interpolated servo steps through the same ``GuardedArm`` as the ESC (so the same arena
 clamps it); a move stops early when the strain passes 9 px, the envelope aborts the run at
 15 px; at rest the objective 0.0004 L_strain + L_insertion is read. Success is the ESC's test
-(L_insertion < 0.5 mm, measured tip), checked on every frame.
+(L_insertion < 0.5 mm with the tip inside the arena's lateral bound, measured tip,
+``InsertionConfig.is_success``), checked on every frame.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from estac.control.insertion import (
     StrainFactory,
     StrainSource,
 )
-from estac.control.objective import is_inserted, objective
+from estac.control.objective import objective
 from estac.control.safety import GuardedArm, SafetyEnvelope, StopReason
 from estac.core.frames import TaskFrame
 from estac.tactile.sensor import TactileSensor
@@ -84,10 +85,11 @@ class CmaConfig:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A candidate's objective, read at rest, and whether the tip got in."""
+    """A candidate's objective, read at rest, and where the tip was (for the success test)."""
 
     objective: float
     insertion_error_m: float
+    lateral_m: float  # the measured tip's offset across the axis (``Observation.lateral_m``)
 
 
 Evaluate = Callable[[NDArray], Evaluation | StopReason]  # theta (6,) -> at-rest reading or stop
@@ -149,7 +151,7 @@ def cma_search(evaluate: Evaluate, config: CmaConfig) -> CmaResult:
             values.append(outcome.objective)
             errors.append(outcome.insertion_error_m)
             population.append(outcome.objective)
-            if is_inserted(outcome.insertion_error_m, config.insertion.success_tolerance_m):
+            if config.insertion.is_success(outcome.insertion_error_m, outcome.lateral_m):
                 reason = StopReason.SUCCESS
                 break
         if reason is None:
@@ -193,7 +195,7 @@ class _CandidateMover:
         value = float(
             objective(seen.insertion_error_m, seen.strain_px, self.config.strain_weight_m_per_px)
         )
-        return Evaluation(value, seen.insertion_error_m)
+        return Evaluation(value, seen.insertion_error_m, seen.lateral_m)
 
     def _step(self, theta_command: NDArray) -> Observation | StopReason:
         """One frame: observe, stop on success or time out, else servo toward the command."""
@@ -201,7 +203,7 @@ class _CandidateMover:
         if isinstance(seen, StopReason):
             return self.guarded.halt(seen).reason
         self.t0_s = seen.t_s if self.t0_s is None else self.t0_s
-        if is_inserted(seen.insertion_error_m, self.config.insertion.success_tolerance_m):
+        if self.config.insertion.is_success(seen.insertion_error_m, seen.lateral_m):
             return self.guarded.halt(StopReason.SUCCESS).reason
         if seen.t_s - self.t0_s > self.config.insertion.timeout_s:
             return self.guarded.halt(StopReason.TIMEOUT).reason

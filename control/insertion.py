@@ -76,6 +76,16 @@ class InsertionConfig:
                 "(SafetyConfig.for_depth)"
             )
 
+    def is_success(self, insertion_error_m: float, lateral_m: float) -> bool:
+        """The controllers' success test: L_insertion below ``success_tolerance_m`` with the
+        measured tip's ``lateral_m`` (``Observation.lateral_m``) within the arena's lateral
+        bound. Depth along the axis alone is not enough: a tip that reaches it beside the
+        hole (a TCP reading off to the side, a part that slipped) would pass."""
+        return bool(
+            is_inserted(insertion_error_m, self.success_tolerance_m)
+            and lateral_m <= self.safety.lateral_limit_m
+        )
+
     def strain_factory(self) -> StrainFactory:
         """A ``StrainEstimator`` (``estac.tactile.strain``) with this config's margin and limits."""
         from estac.tactile.strain import StrainEstimator
@@ -136,6 +146,12 @@ class Observation:
     age_s: float
     theta_measured: NDArray  # (6,) task frame; NaN when the arm's reading was bad
     insertion_error_m: float  # L_insertion, from the first observation's y
+
+    @property
+    def lateral_m(self) -> float:
+        """The measured tip's offset across the axis from the start pose: the larger of
+        |x| and |z| (the arena is a box in them)."""
+        return float(max(abs(self.theta_measured[0]), abs(self.theta_measured[2])))
 
 
 class Probe:
@@ -264,7 +280,7 @@ def run_insertion(
             command, clamped = np.full(6, np.nan), False
             if not math.isfinite(value):
                 reason = guarded.halt(StopReason.NON_FINITE).reason
-            elif is_inserted(seen.insertion_error_m, config.success_tolerance_m):
+            elif config.is_success(seen.insertion_error_m, seen.lateral_m):
                 reason = guarded.halt(StopReason.SUCCESS).reason
             elif t_s > config.timeout_s:
                 reason = guarded.halt(StopReason.TIMEOUT).reason

@@ -31,6 +31,7 @@ def objective(
 def is_inserted(
     insertion_error_m: ArrayLike, tolerance_m: float = SUCCESS_TOLERANCE_M
 ) -> bool | NDArray:
-    """The success test: L_insertion < ``tolerance_m``."""
+    """The paper's success test, L_insertion < ``tolerance_m``: depth along the axis only
+    (the controllers also bound the tip across it: ``InsertionConfig.is_success``)."""
     inserted = np.asarray(insertion_error_m) < tolerance_m
     return inserted if inserted.ndim else bool(inserted)

@@ -26,8 +26,9 @@ meshes stay as released (a 0.7 mm bevel is below what the camera resolves).
 from __future__ import annotations
 
 import logging
+import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +47,22 @@ PAPER_CHAMFER_MM = 0.707  # the paper's chamfer on the contacting edges ("Ours")
 STAND_IN = "stand-in"  # marker in geometry_source and name of parametric stand-ins
 ASSETS_ENV = "ESTAC_ASSETS"
 GEL_HALF_SIZE_M = (0.009, 0.0075)  # GelSight Mini gel patch half extents (pad x, y)
+TIP_SLACK_M = 1e-6  # the held mesh's tip vertices sit on the tip plane up to rounding
+
+
+class ChamferError(ValueError):
+    """A chamfer an object cannot take; ``str()`` names ``chamfer_mm``, ``detail`` is the rest,
+    for callers that name it otherwise (``--chamfer-mm``)."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(f"chamfer_mm {detail}")
+        self.detail = detail
+
+
+def check_chamfer_finite(chamfer_mm: float) -> None:
+    """Refuse NaN, infinite and negative chamfers (before anything is built with them)."""
+    if not (math.isfinite(chamfer_mm) and chamfer_mm >= 0):
+        raise ChamferError(f"must be finite and >= 0, got {chamfer_mm:g}")
 
 
 @dataclass(frozen=True)
@@ -170,8 +187,7 @@ class InsertionObject:
             raise ValueError(f"{self.object_id}: T_target_opening must be (4, 4)")
         if not self.depth_m > 0:
             raise ValueError(f"{self.object_id}: depth_m must be > 0, got {self.depth_m}")
-        if self.chamfer_mm < 0:
-            raise ValueError(f"{self.object_id}: chamfer_mm must be >= 0, got {self.chamfer_mm}")
+        self.check_chamfer_mm(self.chamfer_mm)
 
     @property
     def T_target_tip(self) -> NDArray:
@@ -179,6 +195,41 @@ class InsertionObject:
         T = np.array(self.T_target_opening, dtype=float)
         T[:3, 3] -= self.depth_m * T[:3, 2]
         return T
+
+    @property
+    def tip_width_m(self) -> float:
+        """The held part's thinnest width across the axis over the length that goes in: the
+        smaller extent, along the opening frame's x and y, of ``held_mesh``'s vertices from
+        the tip to ``depth_m`` above it (inf when none lie there)."""
+        T_tip_target = np.linalg.inv(self.T_target_tip)
+        z = trimesh.transform_points(self.held_mesh.vertices, T_tip_target)
+        inserted = z[(z[:, 2] >= -TIP_SLACK_M) & (z[:, 2] <= self.depth_m + TIP_SLACK_M)]
+        return float(np.min(np.ptp(inserted[:, :2], axis=0))) if len(inserted) else math.inf
+
+    @property
+    def chamfer_limit_mm(self) -> float:
+        """A chamfer must be below this: half the smaller of ``depth_m`` and ``tip_width_m``.
+
+        A 45-degree chamfer of c on both the mouth and the tip leaves ``depth_m`` - 2c of
+        straight fit between them, and at half the tip's width the bevels from either side
+        meet: no tip is left. Measured on ``held_mesh``: as released for mesh objects (the
+        chamfer is cut into the collision pieces only); for built ones (locks, stand-ins) a
+        chamfer below the limit bevels only the tip, and the rest of the inserted length keeps
+        the width as designed. A bound on the part as a whole, not on each wall: for the
+        inverse assemblies (00340, 00296) it is the bore part's outer width, not the post's.
+        """
+        return 0.5 * min(self.depth_m, self.tip_width_m) * 1e3
+
+    def check_chamfer_mm(self, chamfer_mm: float) -> None:
+        """Refuse a chamfer this object cannot take (``ChamferError``)."""
+        check_chamfer_finite(chamfer_mm)
+        if chamfer_mm > 0 and chamfer_mm >= self.chamfer_limit_mm:
+            depth_mm, width_mm = self.depth_m * 1e3, self.tip_width_m * 1e3
+            raise ChamferError(
+                f"{chamfer_mm:g} is too large for {self.object_id}: it must be below "
+                f"{self.chamfer_limit_mm:.3g} mm, half the smaller of its depth ({depth_mm:.3g} "
+                f"mm) and its held part's thinnest width ({width_mm:.3g} mm)"
+            )
 
     @property
     def is_stand_in(self) -> bool:
@@ -244,13 +295,16 @@ def get_object(
     assets_dir: str | Path | None = None,
     chamfer_mm: float | None = None,
 ) -> InsertionObject:
-    """The catalogue object ``object_id``; ``chamfer_mm`` None: as designed / as released."""
-    if chamfer_mm is not None and chamfer_mm < 0:
-        raise ValueError(f"chamfer_mm must be >= 0, got {chamfer_mm}")
+    """The catalogue object ``object_id``; ``chamfer_mm`` None: as designed / as released.
+
+    A chamfer must be finite and below the object's ``chamfer_limit_mm`` (``ChamferError``).
+    """
+    if chamfer_mm is not None:
+        check_chamfer_finite(chamfer_mm)
     if object_id in LOCK_IDS:
         from estac.models import locks
 
-        return locks.build_lock(object_id, chamfer_mm=chamfer_mm)
+        return _built(lambda c: locks.build_lock(object_id, chamfer_mm=c), chamfer_mm)
     root = find_assets_dir(assets_dir)
     if object_id in automate_ids_present(root):
         from estac.models import automate
@@ -261,9 +315,20 @@ def get_object(
         from estac.models import parametric
 
         log.warning("%s: AutoMate meshes not found, using a parametric stand-in", object_id)
-        return parametric.stand_in(object_id, chamfer_mm=chamfer_mm or 0.0)
+        return _built(lambda c: parametric.stand_in(object_id, chamfer_mm=c or 0.0), chamfer_mm)
     valid = ", ".join(list_objects(assets_dir))
     raise UnknownObjectError(f"unknown object id {object_id!r}; valid ids: {valid}")
+
+
+def _built(
+    build: Callable[[float | None], InsertionObject], chamfer_mm: float | None
+) -> InsertionObject:
+    """An object whose geometry is built with the chamfer (a lock, a stand-in), the chamfer
+    judged on the design first: one too large for the part breaks the geometry it would
+    otherwise be measured on."""
+    if chamfer_mm:
+        build(0.0).check_chamfer_mm(chamfer_mm)
+    return build(chamfer_mm)
 
 
 MESH_FIELDS = ("plug_mesh", "socket_mesh")
@@ -274,8 +339,8 @@ def load_object_file(path: str | Path) -> InsertionObject:
     """A user-defined object from YAML, ``depth_mm`` and either a mesh pair, ``plug_mesh`` and
     ``socket_mesh`` (paths relative to the file; metres, assembled pose, z up, plug inserted
     along -z), or a parametric round peg in a block, ``peg_diameter_mm`` and
-    ``hole_diameter_mm``; optional ``chamfer_mm`` and ``name``. Problems raise one ValueError
-    naming them."""
+    ``hole_diameter_mm``; optional ``chamfer_mm`` (finite, below the object's
+    ``chamfer_limit_mm``) and ``name``. Problems raise one ValueError naming them."""
     from estac.models import automate, parametric
 
     path = Path(path)
@@ -297,29 +362,34 @@ def load_object_file(path: str | Path) -> InsertionObject:
         mm = {k: float(spec[k]) for k in numeric}
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: {', '.join(numeric)} must be numbers") from exc
+    if not all(math.isfinite(value) for value in mm.values()):
+        raise ValueError(f"{path}: {', '.join(numeric)} must be finite numbers")
     if not mm["depth_mm"] > 0 or mm.get("chamfer_mm", 0.0) < 0:
         raise ValueError(f"{path}: need depth_mm > 0 and chamfer_mm >= 0")
     name = str(spec.get("name", path.stem))
-    if shape == PEG_FIELDS:
-        return parametric.peg_in_hole(
+    try:
+        if shape == PEG_FIELDS:
+            return parametric.peg_in_hole(
+                object_id=path.stem,
+                name=name,
+                peg_diameter_m=mm["peg_diameter_mm"] * 1e-3,
+                hole_diameter_m=mm["hole_diameter_mm"] * 1e-3,
+                depth_m=mm["depth_mm"] * 1e-3,
+                chamfer_mm=mm.get("chamfer_mm", 0.0),
+                geometry_source=f"user:{path} (parametric)",
+            )
+        return automate.object_from_meshes(
             object_id=path.stem,
             name=name,
-            peg_diameter_m=mm["peg_diameter_mm"] * 1e-3,
-            hole_diameter_m=mm["hole_diameter_mm"] * 1e-3,
+            held=load_mesh_m(path.parent / str(spec["plug_mesh"]), "plug_mesh"),
+            target=load_mesh_m(path.parent / str(spec["socket_mesh"]), "socket_mesh"),
             depth_m=mm["depth_mm"] * 1e-3,
             chamfer_mm=mm.get("chamfer_mm", 0.0),
-            geometry_source=f"user:{path} (parametric)",
+            geometry_source=f"user:{path}",
+            kind="user",
         )
-    return automate.object_from_meshes(
-        object_id=path.stem,
-        name=name,
-        held=load_mesh_m(path.parent / str(spec["plug_mesh"]), "plug_mesh"),
-        target=load_mesh_m(path.parent / str(spec["socket_mesh"]), "socket_mesh"),
-        depth_m=mm["depth_mm"] * 1e-3,
-        chamfer_mm=mm.get("chamfer_mm", 0.0),
-        geometry_source=f"user:{path}",
-        kind="user",
-    )
+    except ChamferError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 MAX_EXTENT_M = 1.0  # a part larger than this is taken to be in millimetres

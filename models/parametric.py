@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from estac.models.automate import grasp_near_top, surface_points
 from estac.models.catalogue import (
     STAND_IN,
+    ChamferError,
     Grasp,
     InsertionObject,
     SpringPin,
@@ -209,7 +210,7 @@ def peg_in_hole(
         )
     c = chamfer_mm * MM
     if c >= 0.5 * peg_diameter_m or c >= depth_m:
-        raise ValueError(f"chamfer_mm {chamfer_mm:g} too large for the peg")
+        raise ChamferError(f"{chamfer_mm:g} is too large for the peg (its radius or depth)")
     half_block = 0.5 * hole_diameter_m + max(5 * MM, hole_diameter_m)
     shaft_top = depth_m + 10 * MM
     half_head = (0.5 * peg_diameter_m, max(peg_diameter_m, 7.5 * MM))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,6 +21,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 EXIT_USER_ERROR = 2
+MAX_SEED = 2**32 - 1  # seeds are 32-bit unsigned, as numpy's legacy seeding takes them
 
 # Exceptions that mean "bad input or a device problem", reported in one line. Anything else
 # is a bug in estac and keeps its traceback.
@@ -60,6 +62,29 @@ def segmenter_options(args: argparse.Namespace) -> SegmenterOptions:
     from estac.perception.segmentation import SegmenterOptions
 
     return SegmenterOptions(sam2_checkpoint=args.sam2_checkpoint, sam2_config=args.sam2_config)
+
+
+def check_seed(seed: int) -> None:
+    """``--seed`` as every tool takes it: 0 to ``MAX_SEED``."""
+    if not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {seed}")
+
+
+def check_output_path(option: str, path: Path, suffix: str | None = None) -> None:
+    """Refuse, before any work, an output file ``option`` could not write: a directory, a
+    name without ``suffix`` (matplotlib would append its own), a place under a regular file or
+    in a folder without write permission. Folders still missing are made when it is written."""
+    if path.is_dir():
+        raise ValueError(f"{option} {path} is a directory; name a file in it")
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise ValueError(f"{option} {path} must end in {suffix}")
+    folder = path.parent
+    while not folder.exists():  # Path("x").parent is Path("."): this ends
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{option} {path} cannot be written: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"{option} {path} cannot be written: no permission")
 
 
 def configure_logging(args: argparse.Namespace) -> None:

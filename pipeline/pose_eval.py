@@ -39,6 +39,7 @@ from estac.perception.segmentation import Segmenter, make_segmenter
 from estac.pipeline.cli import (
     add_common_arguments,
     add_perception_arguments,
+    check_seed,
     run_tool,
     segmenter_options,
 )
@@ -283,6 +284,7 @@ def _build_parser() -> argparse.ArgumentParser:
 def _body(args: argparse.Namespace) -> int:
     if args.samples < 1:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
+    check_seed(args.seed)
     obj = get_object(args.object)
     estimator = make_estimator(args.estimator)
     segmenter = make_segmenter(args.segmenter, segmenter_options(args))

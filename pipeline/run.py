@@ -9,7 +9,15 @@ Examples::
         --camera realsense --hand-eye hand_eye.json   # the real UR10, GelSight Mini, RealSense
 
 Exit status: 0 when the object went in (confirmed by ground truth in simulation), 1 when the
-trial stopped otherwise (the reason is printed), 2 for bad input or a device problem.
+trial stopped otherwise (the reason is printed), 2 for bad input or a device problem. Bad
+input is refused before any device connects: a start outside the safety arena, a chamfer
+the part cannot take, an output path that cannot be written, a seed outside 0..2**32-1.
+
+``--json`` keeps the controller's claim and the verdict apart: ``stop_reason`` is why the
+controller stopped ("success" is its claim, from the measured TCP; ``controller_success`` the
+same as a flag); ``judge`` is ground truth's verdict on the tip, "inserted" or "not inserted"
+(null on hardware, which has none); ``success`` is the verdict of the trial, the controller's
+claim confirmed by the judge where there is one (the exit status follows it).
 """
 
 from __future__ import annotations
@@ -26,10 +34,18 @@ from pathlib import Path
 from estac.control.controllers import CONTROLLERS
 from estac.control.insertion import IterationSample
 from estac.core.recording import Recorder
-from estac.models.catalogue import LOCK_IDS, PAPER_CHAMFER_MM, get_object, load_object_file
+from estac.models.catalogue import (
+    LOCK_IDS,
+    PAPER_CHAMFER_MM,
+    ChamferError,
+    get_object,
+    load_object_file,
+)
 from estac.pipeline.cli import (
     add_common_arguments,
     add_perception_arguments,
+    check_output_path,
+    check_seed,
     run_tool,
     segmenter_options,
 )
@@ -75,7 +91,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    if args.plot is not None:
+        check_output_path("--plot", args.plot, ".png")
+    if args.record is not None:
+        check_output_path("--record", args.record)
+
+
 def _spec(args: argparse.Namespace) -> TrialSpec:
+    check_seed(args.seed)
     if not math.isfinite(args.standoff_mm) or args.standoff_mm < 0:
         raise ValueError(f"--standoff-mm must be >= 0, got {args.standoff_mm}")
     return TrialSpec(
@@ -92,7 +116,10 @@ def _object(args: argparse.Namespace):
     chamfer_mm = args.chamfer_mm
     if chamfer_mm is None and args.object not in LOCK_IDS:
         chamfer_mm = PAPER_CHAMFER_MM
-    return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
+    try:
+        return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
+    except ChamferError as exc:
+        raise ValueError(f"--chamfer-mm {exc.detail}") from exc
 
 
 class ProgressPrinter:
@@ -174,6 +201,7 @@ def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> Tr
 
 
 def _body(args: argparse.Namespace) -> int:
+    _check_outputs(args)
     spec = _spec(args)
     obj = _object(args)
     devices = build_devices(args, obj, spec.seed, spec.init.mode)

@@ -52,6 +52,7 @@ MAX_STANDOFF_M = 0.015  # ... up to this far
 PENETRATION_TOLERANCE_M = 1e-5
 JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth ...
 JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on a hole's axis (this hole or a twin: 00346)
+INSERTED, NOT_INSERTED = "inserted", "not inserted"  # the judge's verdicts
 
 
 class PerceptionFailed(RuntimeError):
@@ -70,6 +71,30 @@ class InitSpec:
             raise ValueError(f"init mode must be one of {', '.join(INIT_MODES)}, not {self.mode!r}")
         if len(self.theta_m_rad) != 6 or not all(math.isfinite(v) for v in self.theta_m_rad):
             raise ValueError("init perturbation must be 6 finite numbers")
+        self._check_inside_arena()
+
+    def _check_inside_arena(self) -> None:
+        """Refuse a start from which the opening lies outside the safety arena.
+
+        The envelope allows only commands inside its arena, relative to the start pose
+        (``SafetyConfig.arena``): the opening, ``-theta`` from the start, must lie inside it on
+        every axis, or no allowed command could ever reach it. With the defaults: x and z
+        within 10 mm, angles within 0.5 rad (28.6 deg), y from 25 mm back to 10 mm in. These
+        hold for every trial, so no device is needed to check them: ``SafetyConfig.for_depth``
+        only lengthens the arena forward, and the stand-off found later moves the start back
+        along the axis only (the trial's arena is lengthened by it), never sideways or round.
+        """
+        lower, upper = SafetyConfig().arena()
+        for name, axis in PERTURB_AXES.items():
+            value, low, high = self.theta_m_rad[axis], -upper[axis], -lower[axis]
+            if low <= value <= high:
+                continue
+            unit, scale = ("deg", math.degrees(1.0)) if axis >= 3 else ("mm", 1e3)
+            raise ValueError(
+                f"start perturbation {name}={value * scale:g} {unit} is outside the safety "
+                f"arena (allowed: {name} from {low * scale:.3g} to {high * scale:.3g} {unit}): "
+                "no command the envelope allows could reach the opening"
+            )
 
     @classmethod
     def parse(cls, words: list[str]) -> InitSpec:
@@ -130,9 +155,10 @@ class TrialResult:
 
     object_id: str
     geometry_source: str
-    stop_reason: str
-    controller_success: bool  # the controller's own test (measured TCP)
-    success: bool  # the controller's success, confirmed by ground truth where there is one
+    stop_reason: str  # why the controller stopped: "success" is its claim (measured TCP)
+    controller_success: bool  # that claim: stop_reason == "success"
+    judge: str | None  # ground truth's verdict (INSERTED, NOT_INSERTED); None on hardware
+    success: bool  # the verdict of the trial: the controller's claim, confirmed by the judge
     insertion_time_s: float  # sensor clock (simulated seconds in simulation)
     wall_time_s: float
     final_depth_mm: float  # past the (estimated) mouth along the axis, from the measured TCP
@@ -156,6 +182,7 @@ class TrialResult:
             "max_strain_px": self.max_strain_px,
             "pose_error": self.pose_error,
             "geometry_source": self.geometry_source,
+            "judge": self.judge,
         }
 
 
@@ -282,6 +309,17 @@ def _insert(
     return run.reason, run.series
 
 
+def judge(obj: InsertionObject, truth: tuple[float, float] | None) -> str | None:
+    """Ground truth's verdict on the held tip, whatever the controller claims: INSERTED at
+    full depth on a hole's axis (``Devices.true_insertion_m``: depth, distance from the axis),
+    NOT_INSERTED otherwise, None without ground truth (hardware)."""
+    if truth is None:
+        return None
+    depth_m, lateral_m = truth
+    at_depth = depth_m >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
+    return INSERTED if at_depth and lateral_m <= JUDGE_LATERAL_TOLERANCE_M else NOT_INSERTED
+
+
 def run_trial(
     devices: Devices,
     obj: InsertionObject,
@@ -312,17 +350,14 @@ def run_trial(
     reason, series = _insert(devices, plan, obj, spec, callback)
     final_theta = plan.task_frame.theta(devices.arm.tcp_pose())
     truth = devices.true_insertion_m()
-    controller_success = reason.is_success
-    success = controller_success and (
-        truth is None
-        or (truth[0] >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
-            and truth[1] <= JUDGE_LATERAL_TOLERANCE_M)
-    )
+    verdict = judge(obj, truth)
+    success = reason.is_success and verdict != NOT_INSERTED
     result = TrialResult(
         object_id=obj.object_id,
         geometry_source=obj.geometry_source,
         stop_reason=reason.value,
-        controller_success=controller_success,
+        controller_success=reason.is_success,
+        judge=verdict,
         success=success,
         insertion_time_s=devices.tactile.clock_s() - t_start_s,
         wall_time_s=time.monotonic() - wall_start,

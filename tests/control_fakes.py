@@ -131,6 +131,24 @@ class FakeArm(_Connection, Arm):
             self.calls.append("stop")
 
 
+class BesideTheHoleArm(FakeArm):
+    """From reading ``after`` + 1 on, the measured tip is at the hole's full depth but
+    ``aside_m`` beside the start along x: deep enough, in the wrong place."""
+
+    def __init__(self, world: HoleWorld, aside_m: float, after: int) -> None:
+        super().__init__(world)
+        self.aside_m = aside_m
+        self.after = after
+        self.readings = 0
+
+    def tcp_pose(self) -> NDArray:
+        pose = super().tcp_pose()
+        self.readings += 1
+        if self.readings <= self.after:
+            return pose
+        return self.world.frame.tcp_pose(np.array([self.aside_m, self.world.depth_m, 0, 0, 0, 0]))
+
+
 _LOST = 255  # marker byte: the tracker loses the patch on this frame
 
 

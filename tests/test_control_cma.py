@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
+from control_fakes import (
+    BesideTheHoleArm,
+    DecodingStrain,
+    FakeArm,
+    FakeTactile,
+    HoleWorld,
+    task_frame,
+)
 
 from estac.control.cma_baseline import CmaConfig, Evaluation, cma_search, run_cma_baseline
 from estac.control.insertion import InsertionConfig
@@ -15,12 +22,17 @@ pytest.importorskip("cma")
 TARGET = np.array([0.0004, 0.001, -0.0003, 0.01, -0.01, 0.005])
 
 
+def lateral_m(theta: np.ndarray) -> float:
+    """The candidate's offset across the axis from the start (theta = 0)."""
+    return float(np.max(np.abs(theta[[0, 2]])))
+
+
 def analytic(theta: np.ndarray) -> Evaluation:
     """A tip-to-goal distance in metres (angles weighted 1 cm per rad) as both terms."""
     error_m = float(
         np.linalg.norm(theta[:3] - TARGET[:3]) + 0.01 * np.sum(np.abs(theta[3:] - TARGET[3:]))
     )
-    return Evaluation(error_m, error_m)
+    return Evaluation(error_m, error_m, lateral_m(theta))
 
 
 def config(**kwargs) -> CmaConfig:
@@ -44,7 +56,8 @@ def test_candidates_respect_the_bounds_and_the_rotation_scale():
 
     def far_goal(theta):
         seen.append(theta)
-        return Evaluation(float(np.sum(np.abs(theta - 1.0))), 1.0)  # pulls every axis to +1
+        # pulls every axis to +1
+        return Evaluation(float(np.sum(np.abs(theta - 1.0))), 1.0, lateral_m(theta))
 
     result = cma_search(far_goal, cfg)
     assert result.reason is StopReason.TIMEOUT and len(result.objective) == 48
@@ -67,8 +80,15 @@ def test_a_stop_from_the_evaluation_ends_the_search():
     assert len(result.objective) == 4 and result.n_iterations == 0
 
 
-def run(world: HoleWorld, tactile: FakeTactile | None = None):
-    arm = FakeArm(world)
+def test_full_depth_beside_the_start_is_no_success():
+    """Every candidate at full depth, but 49.8 mm beside the start: outside the arena's
+    lateral bound that is not the hole, so the search runs out of evaluations."""
+    result = cma_search(lambda theta: Evaluation(0.0, 0.0, 0.0498), config(max_evaluations=24))
+    assert result.reason is StopReason.TIMEOUT and len(result.objective) == 24
+
+
+def run(world: HoleWorld, tactile: FakeTactile | None = None, arm: FakeArm | None = None):
+    arm = arm or FakeArm(world)
     tactile = tactile or FakeTactile(world)
     cfg = CmaConfig(InsertionConfig(depth_m=world.depth_m, timeout_s=300.0))
     with arm, tactile:
@@ -82,6 +102,13 @@ def test_on_the_devices_it_inserts_a_nearly_aligned_peg():
     assert result.reason is StopReason.SUCCESS
     assert abs(world.theta_tip[1] - world.depth_m) < 0.0005
     assert arm.calls[-1] == "stop"
+
+
+def test_on_the_devices_full_depth_beside_the_start_is_no_success():
+    world = HoleWorld(x_hole_m=0.0002, depth_m=0.002)
+    result, arm = run(world, arm=BesideTheHoleArm(world, 0.0498, after=5))
+    assert result.reason is StopReason.FOLLOWING_ERROR  # the envelope saw the jump
+    assert "move_to" in arm.calls and arm.calls[-1] == "stop"  # backed off, stopped
 
 
 def test_on_the_devices_strain_above_the_limit_aborts_and_backs_off():

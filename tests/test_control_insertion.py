@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from contracts import ArmContract, TactileSensorContract
 from control_fakes import (
+    BesideTheHoleArm,
     DecodingStrain,
     FakeArm,
     FakeTactile,
@@ -173,6 +174,26 @@ def test_a_bumped_arm_is_a_following_error():
         )  # fmt: skip
     assert result.reason is StopReason.FOLLOWING_ERROR
     assert len(result.t_s) == 26
+
+
+@pytest.mark.parametrize("aside_m", [0.0498, 0.0105])
+def test_full_depth_beside_the_start_is_no_success(aside_m):
+    """Depth along the axis alone passed the paper's test: a tip 49.8 mm beside the lock
+    claimed success. Outside the arena's lateral bound (10 mm) it does not; the envelope then
+    stops on the jump (a following error) and backs off."""
+    world = HoleWorld()
+    arm = BesideTheHoleArm(world, aside_m, after=20)
+    result, _ = run(world, arm=arm)
+    assert result.reason is StopReason.FOLLOWING_ERROR and not result.success
+    assert result.insertion_error_m[-1] < 1e-9  # at full depth, as the paper's test measures
+    assert result.theta_measured[-1, 0] == pytest.approx(aside_m)
+    assert len(result.t_s) == 21 and result.backed_off
+
+
+def test_full_depth_within_the_arenas_lateral_bound_is_a_success():
+    world = HoleWorld()
+    result, _ = run(world, arm=BesideTheHoleArm(world, 0.0095, after=20))
+    assert result.reason is StopReason.SUCCESS and len(result.t_s) == 21
 
 
 def test_a_non_finite_pose_stops_without_backing_off():

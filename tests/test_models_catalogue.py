@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,7 +13,13 @@ import trimesh
 
 from estac.models import catalogue, collision, locks
 from estac.models.automate import surface_points, vertical_crossings
-from estac.models.catalogue import PAPER_IDS, UnknownObjectError, get_object, list_objects
+from estac.models.catalogue import (
+    PAPER_IDS,
+    ChamferError,
+    UnknownObjectError,
+    get_object,
+    list_objects,
+)
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
 needs_meshes = pytest.mark.skipif(
@@ -44,6 +51,36 @@ def test_unknown_id_lists_valid_ids(no_meshes):
 def test_negative_chamfer_is_rejected():
     with pytest.raises(ValueError, match="chamfer_mm"):
         get_object("L1", chamfer_mm=-1.0)
+
+
+@pytest.mark.parametrize("chamfer_mm", [math.nan, math.inf])
+def test_a_chamfer_must_be_a_finite_number(chamfer_mm):
+    with pytest.raises(ChamferError, match="chamfer_mm must be finite and >= 0"):
+        get_object("L4", chamfer_mm=chamfer_mm)
+
+
+@pytest.mark.parametrize(
+    ("object_id", "limit_mm"),
+    [("L1", 1.0), ("L4", 1.52), ("00015", 3.1), ("00346", 2.2)],  # blade 2 mm; 00346 4.5 deep
+)
+def test_a_chamfer_must_be_smaller_than_the_part(no_meshes, object_id, limit_mm):
+    """Below half the smaller of the depth and the tip's thinnest width: judged on the design,
+    so a chamfer that would break the built geometry is refused with the design's limit."""
+    design = get_object(object_id, chamfer_mm=0.0)
+    assert design.chamfer_limit_mm == pytest.approx(limit_mm, abs=0.06)
+    for chamfer_mm in (design.chamfer_limit_mm, 50.0):
+        with pytest.raises(ChamferError, match=f"{chamfer_mm:g} is too large for {object_id}"):
+            get_object(object_id, chamfer_mm=chamfer_mm)
+    below = 0.99 * design.chamfer_limit_mm
+    assert get_object(object_id, chamfer_mm=below).chamfer_limit_mm == design.chamfer_limit_mm
+
+
+@pytest.mark.parametrize("object_id", [*PAPER_IDS, *catalogue.LOCK_IDS])
+def test_the_protocols_chamfers_fit_every_part(object_id):
+    """The paper's 0.707 mm on the assemblies (meshes or stand-ins), 0.3 mm on the locks."""
+    chamfer_mm = locks.DEFAULT_CHAMFER_MM if object_id in catalogue.LOCK_IDS else None
+    obj = get_object(object_id, chamfer_mm=chamfer_mm or catalogue.PAPER_CHAMFER_MM)
+    assert obj.chamfer_mm < obj.chamfer_limit_mm
 
 
 @needs_meshes

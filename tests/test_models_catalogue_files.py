@@ -54,6 +54,10 @@ def test_user_object_file_loads(tmp_path):
         ({"colour": "red"}, "unknown field.*colour"),
         ({"depth_mm": "deep"}, "must be numbers"),
         ({"depth_mm": -3}, "depth_mm > 0"),
+        ({"depth_mm": float("inf")}, "must be finite numbers"),
+        ({"chamfer_mm": "nan"}, "must be finite numbers"),
+        ({"chamfer_mm": 50}, r"part.yaml: chamfer_mm 50 is too large for part: .* below 3.2 mm"),
+        ({"chamfer_mm": 3.2}, "chamfer_mm 3.2 is too large"),  # half the 6.4 mm peg
         ({"socket_mesh": "nowhere.obj"}, "socket_mesh .*nowhere.obj: cannot read"),
         ({"socket_mesh": "garbage.obj"}, "socket_mesh .*garbage.obj"),
         ({"socket_mesh": "open.obj"}, "not watertight"),
@@ -176,5 +180,10 @@ def test_parametric_peg_in_hole_from_file(tmp_path):
     assert obj.grasp is not None and obj.grasp.grip_width_m == pytest.approx(0.008)
     with pytest.raises(ValueError, match="peg diameter < hole diameter"):
         load_object_file(write_spec(tmp_path, spec | {"hole_diameter_mm": 7.9}))
+    with pytest.raises(ValueError, match=r"part\.yaml: chamfer_mm 50 is too large for the peg"):
+        load_object_file(write_spec(tmp_path, spec | {"chamfer_mm": 50}))
+    shallow = spec | {"depth_mm": 6, "chamfer_mm": 3.5}  # within the 4 mm radius, not 3 mm deep
+    with pytest.raises(ValueError, match=r"part\.yaml: chamfer_mm 3\.5 .* must be below 3 mm"):
+        load_object_file(write_spec(tmp_path, shallow))
     with pytest.raises(ValueError, match=r"missing field.*hole_diameter_mm"):
         load_object_file(write_spec(tmp_path, {"peg_diameter_mm": 8.0, "depth_mm": 15}))

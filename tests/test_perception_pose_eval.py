@@ -47,6 +47,8 @@ def test_sim_run_reports_the_paper_table_and_replays(tmp_path, capsys):
     (["--object", "nope"], "unknown object id 'nope'"),
     (["--object", "00320", "--estimator", "magic"], "unknown pose estimator 'magic'"),
     (["--object", "00320", "--samples", "0"], "--samples must be >= 1"),
+    (["--object", "00320", "--seed", "-1"], "--seed must be in 0..4294967295, got -1"),
+    (["--object", "00320", "--seed", str(2**32)], "--seed must be in 0..4294967295"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_path):
     assert main([*argv, "--out", str(tmp_path)]) == 2

@@ -4,29 +4,37 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from estac.control.safety import StopReason
 from estac.core.frames import TaskFrame, invert, matrix_to_ur_pose
 from estac.core.recording import read_recording
 from estac.core.strain_limits import PAPER_STRAIN_LIMITS
+from estac.pipeline import trial
 from estac.pipeline.devices import load_hand_eye
 from estac.pipeline.run import main
 from estac.pipeline.trial import (
+    INSERTED,
     JUDGE_DEPTH_TOLERANCE_M,
     JUDGE_LATERAL_TOLERANCE_M,
+    NOT_INSERTED,
     STANDOFF_STEP_M,
     START_CLEARANCE_M,
     InitSpec,
+    StartPlan,
     TrialSpec,
+    judge,
     run_trial,
     start_standoff_m,
 )
 
 JSON_KEYS = {
-    "object", "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
-    "true_depth_mm", "max_strain_px", "pose_error", "geometry_source",
+    "object", "success", "stop_reason", "controller_success", "insertion_time_s",
+    "wall_time_s", "final_depth_mm", "true_depth_mm", "true_lateral_mm", "max_strain_px",
+    "pose_error", "geometry_source", "judge",
 }
 DEPTH_00346_MM = 4.52  # the AutoMate mesh's, with the paper's chamfer
 
@@ -54,6 +62,119 @@ def test_init_spec_parses_modes_and_perturbations_in_mm_and_deg():
 def test_init_spec_errors_name_the_problem(words, message):
     with pytest.raises(ValueError, match=message):
         InitSpec.parse(words)
+
+
+@pytest.mark.parametrize(
+    ("theta", "needle"),
+    [
+        ((0.0101, 0, 0, 0, 0, 0), "x=10.1 mm"),
+        ((0, 0, -0.0101, 0, 0, 0), "z=-10.1 mm"),
+        ((0, -0.026, 0, 0, 0, 0), "y=-26 mm"),  # the mouth beyond the arena's 25 mm forward
+        ((0, 0, 0, 0, math.radians(-30), 0), "ry=-30 deg"),
+    ],
+)
+def test_a_start_outside_the_safety_arena_is_refused(theta, needle):
+    """Every trial (estac-pipeline, estac-experiment) builds an InitSpec: no trial can start
+    where the opening lies outside the arena the envelope confines its commands to."""
+    with pytest.raises(ValueError, match="outside the safety arena") as info:
+        InitSpec("perturb", theta)
+    assert needle in str(info.value)
+
+
+def test_starts_on_the_arenas_edge_are_allowed():
+    edge = (0.01, -0.025, -0.01, 0.5, -0.5, 0.5)
+    assert InitSpec("perturb", edge).theta_m_rad == edge
+    assert InitSpec.parse(["perturb", "x=2.5", "rz=-10"]).mode == "perturb"  # the paper's
+
+
+@pytest.fixture
+def no_devices(monkeypatch):
+    """Building the twin fails the test (an AssertionError is no user error, run_tool lets it
+    through): a refusal must come before any device exists, let alone moves."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the devices were built for a run that should have been refused")
+
+    monkeypatch.setattr("estac.pipeline.devices.build_sim_devices", refuse)
+
+
+def test_a_start_outside_the_arena_exits_2_before_any_device_exists(capsys, no_devices):
+    argv = ["--object", "L4", "--init", "perturb", "x=50"]
+    _one_line_error(capsys, argv, "start perturbation x=50 mm is outside the safety arena")
+    _one_line_error(capsys, [*argv[:-1], "rz=30"], "allowed: rz from -28.6 to 28.6 deg")
+
+
+@pytest.mark.parametrize(
+    ("chamfer", "needle"),
+    [
+        ("nan", "--chamfer-mm must be finite and >= 0, got nan"),
+        ("inf", "--chamfer-mm must be finite and >= 0, got inf"),
+        ("-0.5", "--chamfer-mm must be finite and >= 0, got -0.5"),
+    ],
+)
+def test_a_chamfer_that_is_no_number_exits_2(capsys, no_devices, chamfer, needle):
+    _one_line_error(capsys, ["--object", "L4", "--chamfer-mm", chamfer], needle)
+
+
+@pytest.mark.parametrize(("object_id", "limit"), [("L4", "1.52 mm"), ("00015", "3.1")])
+def test_a_chamfer_larger_than_the_part_exits_2(capsys, no_devices, object_id, limit):
+    _one_line_error(capsys, ["--object", object_id, "--chamfer-mm", "50"],
+                    f"--chamfer-mm 50 is too large for {object_id}: it must be below {limit}")
+
+
+def test_unwritable_outputs_exit_2_before_any_device_exists(capsys, no_devices, tmp_path):
+    """Without the check each of these failed after the trial, the arm having moved."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for argv, needle in [
+        (["--plot", str(a_file / "signals.png")], f"--plot {a_file / 'signals.png'} cannot"),
+        (["--plot", str(tmp_path)], f"--plot {tmp_path} is a directory"),
+        (["--plot", str(tmp_path / "signals")], "must end in .png"),  # matplotlib: signals.png
+        (["--plot", str(tmp_path / "signals.pdf")], "must end in .png"),
+        (["--record", str(a_file / "sub" / "t.mcap")], f"{a_file} is a file, not a folder"),
+        (["--record", str(tmp_path)], f"--record {tmp_path} is a directory"),
+    ]:
+        _one_line_error(capsys, ["--object", "L4", *argv], needle)
+    assert not list(tmp_path.glob("signals*"))
+
+
+@pytest.mark.parametrize("seed", ["-1", str(2**32)])
+def test_a_seed_out_of_range_names_the_option(capsys, no_devices, seed):
+    _one_line_error(capsys, ["--object", "L4", "--seed", seed], f"--seed must be in 0..{2**32 - 1}")
+
+
+def test_the_judge_sees_ground_truth_whatever_the_controller_claims():
+    obj = SimpleNamespace(depth_m=0.02)
+    assert judge(obj, (0.02, 0.0)) == INSERTED
+    assert judge(obj, (0.02 - JUDGE_DEPTH_TOLERANCE_M, JUDGE_LATERAL_TOLERANCE_M)) == INSERTED
+    assert judge(obj, (0.02, 0.0498)) == NOT_INSERTED  # full depth, beside the lock
+    assert judge(obj, (0.01, 0.0)) == NOT_INSERTED  # on the axis, halfway in
+    assert judge(obj, None) is None  # hardware: no ground truth
+
+
+@pytest.mark.parametrize(
+    ("truth", "verdict", "success"),
+    [((0.02, 0.0498), NOT_INSERTED, False), ((0.02, 0.0), INSERTED, True), (None, None, True)],
+)
+def test_the_json_keeps_the_controllers_claim_and_the_judges_verdict_apart(
+    monkeypatch, truth, verdict, success
+):
+    """The controller claims success each time; the judge confirms it, refutes it (the tip
+    49.8 mm beside the lock) or has no ground truth (hardware: the claim stands)."""
+    start = np.array([0.5, 0.1, 0.25, 0.0, math.pi, 0.0])
+    frame = TaskFrame.from_start_pose(start, np.array([0.0, 0.0, -1.0]))
+    monkeypatch.setattr(trial, "plan_start", lambda *args: StartPlan(frame, 0.0, None))
+    monkeypatch.setattr(trial, "approach", lambda *args: None)
+    claim = (StopReason.SUCCESS, {"strain_px": np.zeros(1)})
+    monkeypatch.setattr(trial, "_insert", lambda *args: claim)
+    devices = SimpleNamespace(
+        arm=SimpleNamespace(tcp_pose=lambda: start), tactile=SimpleNamespace(clock_s=lambda: 0.0),
+        true_insertion_m=lambda: truth,
+    )
+    obj = SimpleNamespace(object_id="L4", geometry_source="parametric", depth_m=0.02)
+    result = run_trial(devices, obj, TrialSpec(init=InitSpec("aligned"))).to_json()
+    assert set(result) == JSON_KEYS
+    assert result["stop_reason"] == "success" and result["controller_success"] is True
+    assert result["judge"] == verdict and result["success"] is success
 
 
 def test_perturbed_starts_rest_clear_of_the_target():
@@ -125,8 +246,9 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
             "--record", str(record), "--plot", str(tmp_path / "signals.png")]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
-    assert JSON_KEYS <= set(result)
+    assert set(result) == JSON_KEYS
     assert result["success"] and result["stop_reason"] == "success"
+    assert result["judge"] == INSERTED
     assert result["true_depth_mm"] > 4.52 - 1.5  # ground truth agrees with the controller
     assert result["pose_error"]["te_mm"] < 2.5
     assert (tmp_path / "signals.png").stat().st_size > 10_000
@@ -157,6 +279,7 @@ def test_cma_baseline_runs_the_same_trial_from_a_perturbed_start(capsys):
     assert JSON_KEYS <= set(result)
     assert result["stop_reason"] == "success"
     assert result["controller_success"] and result["success"]  # the judge agrees
+    assert result["judge"] == INSERTED
     assert result["pose_error"] is None  # no vision in a perturbed start
     assert result["insertion_time_s"] < 120.0  # within the budget (the sensor clock)
     # ground truth: at full depth on the hole's axis, where the measured TCP says it is
@@ -178,6 +301,13 @@ def test_vision_initialised_insertion_of_a_lock(capsys):
     assert result["max_strain_px"] > 3.0  # it touched the keyway on the way in
 
 
+def _has_meshes(object_id: str) -> bool:
+    from estac.models.catalogue import automate_ids_present, find_assets_dir
+
+    return object_id in automate_ids_present(find_assets_dir(None))
+
+
+@pytest.mark.skipif(not _has_meshes("00346"), reason="the AutoMate meshes of 00346 (its twin hole)")
 def test_a_twin_hole_is_the_same_assembly():
     """00346's plate maps onto itself under a half turn about its middle, which carries the
     hole onto its twin 11.9 mm away: this seed's estimate picks the twin and the ESC inserts
