@@ -258,7 +258,7 @@ def plan_start(
     standoff_m = start_standoff_m(devices, at_mouth, theta, spec.standoff_m)
     theta[1] -= standoff_m
     frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
-    return StartPlan(frame, standoff_m, None)
+    return StartPlan(frame, -theta[1], None)  # a perturbation in y moves the start too
 
 
 def start_standoff_m(

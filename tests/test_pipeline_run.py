@@ -197,6 +197,24 @@ def test_perturbed_starts_rest_clear_of_the_target():
     assert start_standoff_m(devices, at_mouth, theta, 0.005) == 0.005  # the user's stand-off
 
 
+def test_a_start_perturbed_along_the_axis_counts_in_the_travel():
+    """perturb y=-3: the start is 3 mm further out, so the controller's travel to full depth
+    (and the reported depth) includes those 3 mm, not only the stand-off."""
+    from estac.models.catalogue import get_object
+    from estac.pipeline.devices import build_sim_devices
+    from estac.pipeline.trial import plan_start
+
+    devices = build_sim_devices(get_object("L4"), seed=0)
+    spec = TrialSpec(init=InitSpec.parse(["perturb", "y=-3"]))
+    plan = plan_start(devices, get_object("L4"), spec, np.random.default_rng(0),
+                      lambda phase, figures: None, None)
+    assert plan.standoff_m == pytest.approx(0.003)
+    T_base_opening = devices.ground_truth_T_base_opening()
+    start_tip_m = plan.task_frame.T_base_task[:3, 3]
+    axis = T_base_opening[:3, 2]  # +z out of the hole
+    assert float((start_tip_m - T_base_opening[:3, 3]) @ axis) == pytest.approx(0.003)
+
+
 def _one_line_error(capsys, argv, needle):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
