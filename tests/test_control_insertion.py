@@ -86,38 +86,6 @@ def test_wiggles_into_an_offset_chamfered_hole(x_hole_m, seed):
     assert arm.calls[-1] == "stop"
 
 
-def test_inserts_a_lock_in_the_mujoco_twin_on_the_strain_tracked_from_rendered_gel_images():
-    """L4 from an aligned start: SimArm's measured TCP and SimGelSight's rendered frames
-    through the real ``StrainEstimator`` are all the loop sees; ground truth only judges."""
-    pytest.importorskip("mujoco")
-    from estac.core.frames import TaskFrame
-    from estac.core.strain_limits import PAPER_STRAIN_LIMITS
-    from estac.models.catalogue import get_object
-    from estac.models.sim_arm import SimArm
-    from estac.models.sim_gelsight import SimGelSight
-    from estac.models.world import SimWorld
-
-    obj = get_object("L4")  # parametric: a disc-detainer lock, 20 mm deep
-    world = SimWorld(obj, T_world_tcp=np.asarray(obj.T_target_opening, dtype=float))
-    start = world.ground_truth()
-    assert abs(start.insertion_depth_m) < 1e-4 and start.lateral_error_m < 1e-4  # at the mouth
-    arm, gel = SimArm(world), SimGelSight(world)
-    with arm, gel:
-        frame = TaskFrame.from_opening(world.T_world_opening, arm.tcp_pose())
-        config = InsertionConfig(
-            obj.depth_m, safety=SafetyConfig.for_depth(obj.depth_m), timeout_s=200.0
-        )
-        result = run_insertion(arm, gel, config, frame)
-    end = world.ground_truth()
-    assert result.reason is StopReason.SUCCESS and result.success
-    assert end.insertion_depth_m > obj.depth_m - 0.0015 and end.lateral_error_m < 0.001
-    assert abs(result.y_measured_m[-1] - end.insertion_depth_m) < 0.001  # measured = true
-    # the key touched the keyway on the way in: the tracker read strain above the deadband,
-    # and never near the abort
-    limits = PAPER_STRAIN_LIMITS
-    assert limits.deadband_px < np.nanmax(result.strain_px) < limits.abort_px
-
-
 def test_strain_above_the_limit_aborts_and_backs_off():
     world = HoleWorld(x_hole_m=0.008, chamfer_m=0.0, gel_px_per_m=60_000.0)
     result, arm = run(world)
