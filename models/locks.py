@@ -45,6 +45,7 @@ from estac.models.parametric import (
 
 FACE_Z = 30.0 * MM  # the lock's front face (keyway mouth) above its base
 DEFAULT_CHAMFER_MM = 0.3  # small bevels on key tips and keyway mouths, as on real locks
+GEOMETRY_SOURCE = "parametric (estac lock design)"  # every lock's InsertionObject.geometry_source
 CLEARANCE = 0.15 * MM  # key to keyway, per side
 SHANK = 3.0 * MM  # blade length between the face and the head
 # Light pin springs (0.02 N preload, 0.02 N per mm), calibrated: the ESC pushes with little
@@ -421,7 +422,7 @@ def build_lock(lock_id: str, *, chamfer_mm: float | None = None) -> InsertionObj
         target=parts["target"],
         opening_m=(0.0, 0.0, FACE_Z),
         depth_m=parts["depth"],
-        geometry_source="parametric (estac lock design)",
+        geometry_source=GEOMETRY_SOURCE,
         chamfer_mm=chamfer,
         symmetry=symmetry,
         kind="lock",

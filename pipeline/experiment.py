@@ -11,8 +11,13 @@ Examples::
 
 Every trial is seeded from (preset, object, start, trial index), so a rerun repeats it. Each
 finished trial is appended to ``<out>/trials.csv`` at once; a rerun skips the trials already
-there (key: preset, object, chamfer, start, trial index, controller), so an interrupted run
-continues where it stopped. Then ``tables.md`` (the paper's layout, our numbers beside the
+there (key: preset, object, chamfer, start, trial index, controller) with the same
+``spec_id`` (a hash of everything else that changes an outcome: seed, time budget, the
+object's geometry, the estac version), so an interrupted run continues where it stopped and a
+changed budget or geometry reruns the trials. Rows of another spec_id are stale: kept in the
+file, never used. A trial that raised (perception failed, approach refused, ...) is an error
+row, not an outcome: left out of the tables, retried on the next run; the command exits 1.
+Then ``tables.md`` (the paper's layout, our numbers beside the
 paper's), ``success_vs_perturbation.png`` and ``insertion_times.png`` are written from every
 trial of the request found in the CSV.
 
@@ -31,6 +36,7 @@ import argparse
 import csv
 import functools
 import hashlib
+import importlib.metadata
 import importlib.util
 import json
 import logging
@@ -47,6 +53,7 @@ from typing import TextIO
 import numpy as np
 
 from estac.control.controllers import CONTROLLERS
+from estac.models.assets import AUTOMATE_PLUG, AUTOMATE_SOCKET
 from estac.models.catalogue import (
     LOCK_IDS,
     PAPER_CHAMFER_MM,
@@ -58,8 +65,10 @@ from estac.models.catalogue import (
     list_objects,
 )
 from estac.models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
+from estac.models.locks import GEOMETRY_SOURCE as LOCK_GEOMETRY_SOURCE
 from estac.pipeline import paper_results
 from estac.pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
+from estac.pipeline.experiment_report import ERROR_PREFIX, is_error
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +85,7 @@ RESULT_COLUMNS = (
     "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
     "true_depth_mm", "max_strain_px", "te_mm", "re_deg", "geometry_source",
 )
-COLUMNS = (*KEY_COLUMNS, "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS)
+COLUMNS = (*KEY_COLUMNS, "spec_id", "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS)
 
 
 def _perturbations(axes: Sequence[str], values: Sequence[float]) -> tuple[str, ...]:
@@ -153,10 +162,68 @@ class TrialJob:
         return derive_seed(self.preset, self.object_id, self.init, self.trial)
 
     @property
+    def spec_id(self) -> str:
+        """A hash of the trial's whole definition; a row counts for this job only with it."""
+        return spec_id(self.object_id, self.assets_dir, self.chamfer_mm, self.init,
+                       self.seed, self.controller, self.max_time_s)
+
+    @property
     def key(self) -> tuple[str, ...]:
         return trial_key({"preset": self.preset, "object": self.object_id,
                           "chamfer_mm": self.chamfer_mm, "init": self.init,
                           "trial": self.trial, "controller": self.controller})
+
+
+@functools.lru_cache(maxsize=256)
+def object_definition(object_id: str, assets_dir: str | None) -> str:
+    """The object's id and geometry source, without building it: for AutoMate meshes a hash
+    of the plug's and socket's bytes; for parametric objects their geometry_source."""
+    if object_id in LOCK_IDS:
+        return f"{object_id}|{LOCK_GEOMETRY_SOURCE}"
+    root = find_assets_dir(assets_dir)
+    if root is not None and (root / object_id / AUTOMATE_PLUG).is_file() \
+            and (root / object_id / AUTOMATE_SOCKET).is_file():
+        digest = hashlib.sha256()
+        for name in (AUTOMATE_PLUG, AUTOMATE_SOCKET):
+            digest.update((root / object_id / name).read_bytes())
+        return f"{object_id}|automate sha256:{digest.hexdigest()}"
+    from estac.models.parametric import STAND_IN_SOURCE
+
+    return f"{object_id}|{STAND_IN_SOURCE}"
+
+
+def estac_version() -> str:
+    try:
+        return importlib.metadata.version("estac")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+@functools.lru_cache(maxsize=4096)
+def spec_id(object_id: str, assets_dir: str | None, chamfer_mm: float, init: str, seed: int,
+            controller: str, max_time_s: float) -> str:
+    """16 hex digits of sha256 over what changes a trial's outcome besides its key."""
+    text = "|".join((object_definition(object_id, assets_dir), f"{float(chamfer_mm):.3f}",
+                     init, str(seed), controller, f"{float(max_time_s):g}", estac_version()))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def current_rows(rows: Iterable[dict[str, str]], jobs: Iterable[TrialJob],
+                 ) -> tuple[list[dict[str, str]], int]:
+    """Each job's newest row of its spec_id (error rows included), in job order, and how
+    many rows of the jobs' keys carry another spec_id (stale: ignored)."""
+    specs = {job.key: job.spec_id for job in jobs}
+    chosen: dict[tuple[str, ...], dict[str, str]] = {}
+    stale = 0
+    for row in rows:
+        key = trial_key(row)
+        if key not in specs:
+            continue
+        if row["spec_id"] == specs[key]:
+            chosen[key] = row  # later rows are newer
+        else:
+            stale += 1
+    return [chosen[key] for key in specs if key in chosen], stale
 
 
 def trial_key(row: dict[str, object]) -> tuple[str, ...]:
@@ -216,14 +283,16 @@ def _trial_object(object_id: str, assets_dir: str | None, chamfer_mm: float) -> 
 
 def run_job(job: TrialJob) -> dict[str, object]:
     """Run one simulated trial and return its CSV row. A trial that raises a user-level
-    error (perception failed, approach refused, ...) is a failed trial, not a failed run."""
+    error (perception failed, approach refused, ...) gives an error row (success empty,
+    stop_reason ``error: Type: message``): not an outcome, and not a failed run."""
     from estac.pipeline.devices import build_sim_devices
     from estac.pipeline.trial import InitSpec, TrialSpec, run_trial
 
     theta = start_theta(job)
     row: dict[str, object] = {
         "preset": job.preset, "object": job.object_id, "chamfer_mm": f"{job.chamfer_mm:.3f}",
-        "init": job.init, "trial": job.trial, "controller": job.controller, "seed": job.seed,
+        "init": job.init, "trial": job.trial, "controller": job.controller,
+        "spec_id": job.spec_id, "seed": job.seed,
         "max_time_s": f"{job.max_time_s:g}",
         **dict(zip(START_COLUMNS, [*(theta[:3] * 1e3), *np.degrees(theta[3:])], strict=True)),
     }
@@ -239,7 +308,7 @@ def run_job(job: TrialJob) -> dict[str, object]:
             result = run_trial(devices, obj, spec).to_json()
     except USER_ERRORS as exc:
         log.warning("%s %s trial %d: %s", job.object_id, job.init, job.trial, exc)
-        result = {"success": False, "stop_reason": f"error: {type(exc).__name__}: {exc}",
+        result = {"success": None, "stop_reason": f"{ERROR_PREFIX}{type(exc).__name__}: {exc}",
                   "wall_time_s": time.monotonic() - wall_start}
     error = result.get("pose_error") or {}
     row.update({name: result.get(name) for name in RESULT_COLUMNS})
@@ -399,8 +468,10 @@ def run_experiment(
     The presets share the workers, so a preset's wall time is the span from the previous
     preset's last trial to its own: the spans add up to the run's wall time.
     """
-    done = {trial_key(row) for path in csv_paths.values() for row in read_trials(path)}
-    todo = [job for job in jobs if job.key not in done]
+    found = [row for path in csv_paths.values() for row in read_trials(path)]
+    done = {trial_key(row) for row in current_rows(found, jobs)[0] if not is_error(row)}
+    todo = [job for job in jobs if job.key not in done]  # missing, stale or an error
+    specs = {job.key: job.spec_id for job in todo}
     if ray_address is not None:
         check_ray_available()
     if results is None:
@@ -413,6 +484,8 @@ def run_experiment(
         trial_logs = {preset: TrialLog(csv_paths[preset]) for preset in {j.preset for j in todo}}
         try:
             for row in results(todo):
+                if not row.get("spec_id"):  # the definition this process asked for
+                    row = {**row, "spec_id": specs[trial_key(row)]}
                 trial_logs[str(row["preset"])].append(row)
                 last_row_s[str(row["preset"])] = time.monotonic()
                 progress.update(row)
@@ -514,11 +587,10 @@ def _report_preset(
     """Write one preset's report from its CSV; returns its summary."""
     from estac.pipeline.experiment_report import summarise, write_report
 
-    wanted = {job.key for job in jobs}
-    rows = [row for row in read_trials(csv_path) if trial_key(row) in wanted]
+    rows, n_stale = current_rows(read_trials(csv_path), jobs)
     write_report(preset.name, rows, csv_path.parent)
     summary = summarise(preset.name, rows, stats.run, stats.skipped, stats.wall_time_s,
-                        len(jobs))
+                        len(jobs), n_stale=n_stale)
     summary["out"] = str(csv_path.parent)
     if not args.json:
         _print_summary(args, summary, csv_path)
@@ -529,6 +601,14 @@ def _print_summary(args: argparse.Namespace, summary: dict, csv_path: Path) -> N
     print(f"estac-experiment {summary['preset']}: {summary['n_run']} trials run, "
           f"{summary['n_skipped']} kept from {csv_path}; tables in "
           f"{Path(summary['out']) / 'tables.md'}")
+    if summary["n_stale"]:
+        print(f"  {summary['n_stale']} stale rows ignored (another spec_id: budget, geometry "
+              "or estac version changed)")
+    if summary["n_error"]:
+        print(f"  {summary['n_error']} trials ended in an error (not counted; retried on the "
+              "next run):")
+        for error in summary["errors"]:
+            print(f"    {error['object']} {error['init']} #{error['trial']}: {error['message']}")
     for group in summary["groups"]:
         time_text = ("-" if group["mean_insertion_time_s"] is None
                      else f"{group['mean_insertion_time_s']:.0f} s")
@@ -547,7 +627,10 @@ def write_results(folder: Path, to: Path) -> Path:
     from estac.pipeline.experiment_report import tables_markdown
 
     csv_files = sorted(folder.rglob(CSV_NAME))
-    rows = [row for path in csv_files for row in read_trials(path)]
+    newest: dict[tuple[str, ...], dict[str, str]] = {}
+    for row in (row for path in csv_files for row in read_trials(path)):
+        newest[trial_key(row)] = row  # a rerun's row (another spec_id) replaces the older
+    rows = list(newest.values())
     if not rows:
         raise ValueError(f"{folder}: no trials ({CSV_NAME}) found under it")
     by_preset: dict[str, list[dict[str, str]]] = {}
@@ -588,10 +671,11 @@ def _body(args: argparse.Namespace) -> int:
     stats = run_experiment(all_jobs, csv_paths, args.workers, args.ray)
     summaries = [_report_preset(args, preset, jobs, csv_paths[preset.name], stats[preset.name])
                  for preset, jobs in requests]
+    status = 1 if any(s["n_error"] for s in summaries) else 0  # a trial raised: not a result
     if args.name != PROTOCOL_NAME:
         if args.json:
             print(json.dumps(summaries[0]))
-        return 0
+        return status
     wall_h = sum(float(s["wall_time_s"]) for s in summaries) / 3600.0
     if args.json:
         print(json.dumps({"preset": PROTOCOL_NAME, "wall_time_h": wall_h,
@@ -600,7 +684,7 @@ def _body(args: argparse.Namespace) -> int:
     else:
         print(f"estac-experiment {PROTOCOL_NAME}: {', '.join(names)} in {wall_h:.2f} h of wall "
               f"time this run (target {PROTOCOL_TARGET_H:g} h on 2 cores)")
-    return 0
+    return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:

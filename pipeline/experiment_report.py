@@ -23,6 +23,7 @@ GROUP_COLUMNS = ("object", "chamfer_mm", "init", "controller")
 AXIS_UNITS = {"x": "mm", "y": "mm", "z": "mm", "rx": "deg", "ry": "deg", "rz": "deg"}
 START_COLUMN = {axis: f"start_{axis}_{unit}" for axis, unit in AXIS_UNITS.items()}
 TIMEOUT = "timeout"
+ERROR_PREFIX = "error: "  # stop_reason of a trial that raised; its success is empty
 PAPER_VISION_TE_MM = (1.0, 7.0)  # tab:vision_accuracy: per-axis translation errors, mean
 FLIP_DEG = 45.0  # a rotation error this large is a flip onto a near-symmetric pose
 
@@ -34,7 +35,7 @@ class Stats:
     n: int
     successes: int
     mean_time_s: float | None
-    errors: int  # trials that raised (perception failed, approach refused, ...)
+    errors: int  # trials that raised (perception failed, ...): left out of n and successes
 
     @property
     def success_pct(self) -> float | None:
@@ -45,11 +46,22 @@ def is_success(row: Row) -> bool:
     return row["success"] == "1"
 
 
+def is_error(row: Row) -> bool:
+    """A row of a trial that raised: not an outcome (no success), retried on the next run."""
+    return str(row["success"]) == "" and str(row["stop_reason"]).startswith(ERROR_PREFIX)
+
+
+def outcomes(rows: Iterable[Row]) -> list[Row]:
+    """The rows that are outcomes: every row but the error rows."""
+    return [r for r in rows if not is_error(r)]
+
+
 def stats(rows: Iterable[Row]) -> Stats:
     rows = list(rows)
-    times = [float(r["insertion_time_s"]) for r in rows if is_success(r)]
-    errors = sum(r["stop_reason"].startswith("error") for r in rows)
-    return Stats(len(rows), len(times), float(np.mean(times)) if times else None, errors)
+    done = outcomes(rows)
+    times = [float(r["insertion_time_s"]) for r in done if is_success(r)]
+    return Stats(len(done), len(times), float(np.mean(times)) if times else None,
+                 len(rows) - len(done))
 
 
 def perturbation(row: Row) -> tuple[str, float] | None:
@@ -225,12 +237,13 @@ def summary_lines(preset: str, rows: Sequence[Row]) -> list[dict[str, object]]:
 def group_stats(rows: Sequence[Row]) -> list[dict[str, object]]:
     """Per condition (object, chamfer, start, controller): n, success rate, mean time."""
     found = []
-    for key, members in _by(rows, lambda r: tuple(r[c] for c in GROUP_COLUMNS)).items():
+    for key, members in _by(outcomes(rows),
+                            lambda r: tuple(r[c] for c in GROUP_COLUMNS)).items():
         s = stats(members)
         reasons = Counter(r["stop_reason"].split(":")[0] for r in members)
         found.append({**dict(zip(GROUP_COLUMNS, key, strict=True)), "n": s.n,
                       "successes": s.successes, "success_rate": s.successes / s.n,
-                      "mean_insertion_time_s": s.mean_time_s, "errors": s.errors,
+                      "mean_insertion_time_s": s.mean_time_s,
                       "stop_reasons": dict(reasons)})
     return found
 
@@ -309,11 +322,27 @@ PRESET_TABLES: dict[str, Callable[[Sequence[Row]], list[str]]] = {
 }
 
 
+def _budget(rows: Sequence[Row]) -> str:
+    """The budget and geometry the rows ran with, so a table says what it measured."""
+    limits = sorted({r["max_time_s"] for r in rows if r["max_time_s"]}, key=float)
+    sources = Counter(r["geometry_source"] for r in rows if r["geometry_source"])
+    return (f"Budget: --max-time-s {', '.join(limits) or '-'} (simulated s per trial). "
+            "Geometry: " + ("; ".join(f"{source} ({n} trials)" for source, n
+                                      in sorted(sources.items())) or "-") + ".")
+
+
 def tables_markdown(preset: str, rows: Sequence[Row]) -> str:
+    errors = [r for r in rows if is_error(r)]
+    rows = outcomes(rows)
     lines = [f"# estac-experiment {preset}: simulation beside the paper", "",
              f"{len(rows)} trials. Paper numbers: real UR10, GelSight Mini, RealSense "
              "(arXiv 2410.02595). Cells: ours / paper; '.' = not run here; '-' = none "
-             "(no success, so no time).", ""]
+             "(no success, so no time).", "", _budget(rows), ""]
+    if errors:
+        lines += [f"{len(errors)} trials ended in an error and are left out of every table "
+                  "(rerun to retry them): " + ", ".join(
+                      f"{r['object']} {r['init']} #{r['trial']} ({r['stop_reason']})"
+                      for r in errors), ""]
     if preset in PRESET_TABLES:
         lines += ["## The paper's table", "", *PRESET_TABLES[preset](rows)]
     summary = summary_lines(preset, rows)
@@ -336,9 +365,15 @@ def tables_markdown(preset: str, rows: Sequence[Row]) -> str:
 
 
 def summarise(
-    preset: str, rows: Sequence[Row], run: int, skipped: int, wall_time_s: float, requested: int
+    preset: str, rows: Sequence[Row], run: int, skipped: int, wall_time_s: float, requested: int,
+    n_stale: int = 0,
 ) -> dict[str, object]:
-    """The ``--json`` summary: per group and paper figures, plus this run's throughput."""
+    """The ``--json`` summary: per group and paper figures, plus this run's throughput.
+    Error rows are counted (``n_error``, ``errors``), not taken as outcomes; ``n_stale``: rows
+    of another spec_id that were ignored."""
+    errors = [{"object": r["object"], "init": r["init"], "trial": r["trial"],
+               "message": r["stop_reason"][len(ERROR_PREFIX):]} for r in rows if is_error(r)]
+    rows = outcomes(rows)
     per_hour = 3600.0 * run / wall_time_s if run and wall_time_s > 0 else None
     return {
         "preset": preset, "n_trials": len(rows), "n_requested": requested, "n_run": run,
@@ -346,6 +381,7 @@ def summarise(
         "projected_wall_h": requested / per_hour if per_hour else None,
         "success_rate": stats(rows).successes / len(rows) if rows else None,
         "groups": group_stats(rows), "paper": summary_lines(preset, rows),
+        "n_stale": n_stale, "n_error": len(errors), "errors": errors,
     }
 
 
@@ -354,6 +390,7 @@ def write_report(preset: str, rows: Sequence[Row], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     tables = out_dir / "tables.md"
     tables.write_text(tables_markdown(preset, rows))
+    rows = outcomes(rows)
     from estac.pipeline.experiment_plots import plot_insertion_times, plot_success_vs_perturbation
 
     written = [tables]

@@ -16,6 +16,7 @@ import pytest
 from estac.pipeline import paper_results as paper
 from estac.pipeline.experiment import (
     COLUMNS,
+    KEY_COLUMNS,
     LOCK_CHAMFER_MM,
     PRESETS,
     ProgressBar,
@@ -25,11 +26,13 @@ from estac.pipeline.experiment import (
     main,
     read_trials,
     run_experiment,
+    run_job,
     start_theta,
     trial_key,
 )
 from estac.pipeline.experiment_report import (
     group_stats,
+    stats,
     summarise,
     summary_lines,
     tables_markdown,
@@ -341,3 +344,115 @@ def test_report_gathers_every_presets_csv_into_one_file(capsys, tmp_path):
     assert main(["report", str(tmp_path / "empty")]) == 2
     assert "no trials" in capsys.readouterr().err
     assert main(["smoke", str(tmp_path)]) == 2  # DIR belongs to report alone
+
+
+def _fake_job(outcome=lambda job: {"success": 0, "stop_reason": "timeout"}):
+    """A run_job stand-in: the job's key and budget, the outcome ``outcome(job)`` gives."""
+    ran: list[TrialJob] = []
+
+    def fake_job(job: TrialJob) -> dict[str, str]:
+        ran.append(job)
+        return _row(preset=job.preset, object=job.object_id, chamfer_mm=f"{job.chamfer_mm:.3f}",
+                    init=job.init, trial=job.trial, controller=job.controller,
+                    max_time_s=f"{job.max_time_s:g}", **outcome(job))
+
+    return fake_job, ran
+
+
+def test_spec_id_hashes_the_budget_and_the_geometry(tmp_path):
+    job = TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0)
+    assert len(job.spec_id) == 16 and int(job.spec_id, 16) >= 0
+    assert job.spec_id == TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0).spec_id
+    longer = TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 900.0)
+    assert longer.key == job.key and longer.spec_id != job.spec_id
+    empty, meshes, other = tmp_path / "empty", tmp_path / "meshes", tmp_path / "other"
+    for folder, plug in ((meshes, b"plug v1"), (other, b"plug v2")):
+        (folder / "00346").mkdir(parents=True)
+        (folder / "00346" / "asset_plug.obj").write_bytes(plug)
+        (folder / "00346" / "asset_socket.obj").write_bytes(b"socket")
+    empty.mkdir()
+    ids = {TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0, str(folder)).spec_id
+           for folder in (empty, meshes, other)}  # a stand-in, then two different meshes
+    assert len(ids) == 3
+
+
+def test_a_changed_budget_reruns_every_trial_and_ignores_the_stale_rows(
+        capsys, tmp_path, monkeypatch):
+    fake_job, ran = _fake_job()
+    monkeypatch.setattr("estac.pipeline.experiment.run_job", fake_job)
+    argv = ["cma", "--objects", "L1", "--trials", "1", "--workers", "1", "--out", str(tmp_path)]
+    assert main([*argv, "--max-time-s", "30", "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert (first["n_run"], first["n_stale"], len(ran)) == (8, 0, 8)
+    assert main([*argv, "--max-time-s", "900", "--json"]) == 0  # was "0 run, 8 kept"
+    second = json.loads(capsys.readouterr().out)
+    assert (second["n_run"], second["n_skipped"], second["n_stale"]) == (8, 0, 8)
+    assert second["n_trials"] == 8 and len(ran) == 16
+    rows = read_trials(tmp_path / "trials.csv")
+    assert len(rows) == 16 and len({r["spec_id"] for r in rows}) == 16  # stale rows stay
+    tables = (tmp_path / "tables.md").read_text()
+    assert "\n8 trials." in tables and "Budget: --max-time-s 900 (" in tables
+    assert "parametric (estac lock design) (8 trials)" in tables
+    assert main([*argv, "--max-time-s", "900"]) == 0  # now all current: nothing reruns
+    out = capsys.readouterr().out
+    assert "0 trials run, 8 kept" in out and "8 stale rows ignored" in out and len(ran) == 16
+    assert main([*argv, "--max-time-s", "30", "--json"]) == 0  # the newest matching rows
+    back = json.loads(capsys.readouterr().out)
+    assert (back["n_run"], back["n_trials"], back["n_stale"]) == (0, 8, 8)
+
+
+def test_a_csv_without_spec_id_is_refused_naming_the_file(capsys, tmp_path):
+    old = [c for c in COLUMNS if c != "spec_id"]
+    (tmp_path / "trials.csv").write_text(",".join(old) + "\n")
+    assert main(["smoke", "--out", str(tmp_path), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "not a trials file of this version" in err and str(tmp_path / "trials.csv") in err
+    assert KEY_COLUMNS[0] in COLUMNS and COLUMNS.index("spec_id") == len(KEY_COLUMNS)
+
+
+def test_a_trial_that_raised_is_an_error_row_not_a_failure(monkeypatch):
+    def broken(*args):
+        raise ValueError("no mesh here")
+
+    monkeypatch.setattr("estac.pipeline.experiment._trial_object", broken)
+    job = TrialJob("smoke", "L4", LOCK_CHAMFER_MM, "aligned", 0, "esc", 60.0)
+    row = run_job(job)
+    assert row["success"] == "" and row["stop_reason"] == "error: ValueError: no mesh here"
+    assert row["spec_id"] == job.spec_id
+    rows = [_row(**{k: str(v) for k, v in row.items() if k in ("success", "stop_reason")}),
+            *_trials(2, 1)]
+    s = stats(rows)
+    assert (s.n, s.successes, s.errors, s.success_pct) == (2, 1, 1, 50.0)
+    assert [g["n"] for g in group_stats(rows)] == [2]
+    summary = summarise("one-axis", rows, run=3, skipped=0, wall_time_s=1.0, requested=3)
+    assert summary["success_rate"] == 0.5 and summary["n_error"] == 1
+    assert summary["errors"] == [{"object": "L4", "init": "aligned", "trial": "0",
+                                  "message": "ValueError: no mesh here"}]
+    assert "1 trials ended in an error" in tables_markdown("one-axis", rows)
+
+
+def test_error_rows_are_retried_left_out_and_make_the_command_fail(capsys, tmp_path, monkeypatch):
+    broken = {"perturb rx=2"}
+
+    def outcome(job):
+        if job.init in broken:
+            return {"success": "", "stop_reason": "error: RuntimeError: approach refused"}
+        return {"success": 1, "stop_reason": "success", "insertion_time_s": 50}
+
+    fake_job, ran = _fake_job(outcome)
+    monkeypatch.setattr("estac.pipeline.experiment.run_job", fake_job)
+    argv = ["cma", "--objects", "L1", "--trials", "1", "--workers", "1", "--out", str(tmp_path)]
+    assert main([*argv, "--json"]) == 1
+    first = json.loads(capsys.readouterr().out)
+    assert (first["n_run"], first["n_error"], first["n_trials"]) == (8, 1, 7)
+    assert first["success_rate"] == 1.0 and sum(g["n"] for g in first["groups"]) == 7
+    assert first["errors"][0]["init"] == "perturb rx=2"
+    assert main(argv) == 1  # the error trial is retried, and raises again
+    out = capsys.readouterr().out
+    assert "1 trials run, 7 kept" in out and "1 trials ended in an error" in out
+    assert "L1 perturb rx=2 #0: RuntimeError: approach refused" in out
+    broken.clear()
+    assert main([*argv, "--json"]) == 0
+    last = json.loads(capsys.readouterr().out)
+    assert (last["n_run"], last["n_error"], last["n_trials"], last["n_stale"]) == (1, 0, 8, 0)
+    assert len(ran) == 10 and len(read_trials(tmp_path / "trials.csv")) == 10
