@@ -47,6 +47,11 @@ class StopReason(enum.Enum):
     def is_success(self) -> bool:
         return self is StopReason.SUCCESS
 
+    @property
+    def is_device_fault(self) -> bool:
+        """A sensor failed (no frame, or only stale ones): a fault, not an outcome."""
+        return self in (StopReason.SENSOR_TIMEOUT, StopReason.STALE_SENSOR)
+
 
 ARENA_PAST_DEPTH_M = 0.001  # headroom for the dithered command (0.5 mm) past full depth
 

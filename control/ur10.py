@@ -15,6 +15,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,13 +24,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estac.control.arm import Arm
-from estac.core.device import DeviceNotConnectedError
+from estac.core.device import DeviceFault, DeviceNotConnectedError
 from estac.core.native_output import native_output_logged
 
 log = logging.getLogger(__name__)
 
 FRESH_STATE_PERIODS = 3  # robot-state packages to wait for after setTcp
 FRESH_STATE_TIMEOUT_S = 1.0
+# Robot state this much later than the stream's own pace is refused: a servo loop on it would
+# correct a pose the arm left long ago (UR's RTDE jitter on a direct link is under 1 ms).
+STATE_LATENCY_LIMIT_S = 0.1
+# A reported TCP that stays bit-identical this long (robot clock) while servo targets lie at
+# least FROZEN_TCP_OFFSET_M away is a frozen reading: encoders always move a moving arm.
+FROZEN_TCP_S = 0.25
+FROZEN_TCP_OFFSET_M = 1e-4
 
 
 @dataclass(frozen=True)
@@ -76,12 +85,21 @@ def _pose_list(name: str, pose: NDArray) -> list[float]:
 
 
 class UR10Arm(Arm):
-    """A UR10 (any e-Series/CB3 UR) servoed through ur-rtde's control and receive interfaces."""
+    """A UR10 (any e-Series/CB3 UR) servoed through ur-rtde's control and receive interfaces.
+
+    Every reading and command checks the controller's health first: a lost connection, a
+    protective stop, a stopped control script, robot state arriving late
+    (``STATE_LATENCY_LIMIT_S``) or a frozen TCP reading (``FROZEN_TCP_S``) stop the arm and
+    raise ``DeviceFault`` naming the fault.
+    """
 
     def __init__(self, config: UR10Config) -> None:
         self.config = config
         self._control: Any = None
         self._receive: Any = None
+        self._clock_offset_s = math.inf  # least (local clock - robot clock) seen: no latency
+        self._unchanged_pose: list[float] | None = None  # the TCP reading last seen, and ...
+        self._stuck_since_s = 0.0  # ... the robot time since which targets lie away from it
 
     @property
     def is_connected(self) -> bool:
@@ -125,7 +143,78 @@ class UR10Arm(Arm):
                 raise ConnectionError(
                     f"the UR controller at {self.config.host} sent no robot state for "
                     f"{FRESH_STATE_TIMEOUT_S:g} s after setTcp")
+            self._state_lag_s()  # learns the clock offset while the stream is fresh
             time.sleep(self.config.servo_time_s / 4)
+
+    def _state_lag_s(self) -> float:
+        """How much later than its best the newest robot state is (0 s: as fresh as ever)."""
+        offset_s = time.monotonic() - self._receive.getTimestamp()
+        self._clock_offset_s = min(self._clock_offset_s, offset_s)
+        return offset_s - self._clock_offset_s
+
+    def _fault(self, what: str) -> DeviceFault:
+        """Stop the arm (as far as the controller still listens) and name the fault."""
+        self.stop()
+        return DeviceFault(f"UR controller at {self.config.host}: {what}")
+
+    def _reachable(self) -> bool:
+        """Whether the control interface still holds its link. A command sent without one
+        enters ur_rtde's reconnect, which retries for as long as the controller is gone."""
+        try:
+            return bool(self._control.isConnected())
+        except RuntimeError:
+            return False
+
+    def _health_problem(self) -> str | None:
+        """What the controller's state says is wrong (None: nothing)."""
+        receive, control = self._receive, self._control
+        try:
+            if not (receive.isConnected() and control.isConnected()):
+                return "connection lost"
+            if receive.isProtectiveStopped():
+                return "protective stop"
+            if receive.isEmergencyStopped():
+                return "emergency stop"
+            if not control.isProgramRunning():
+                return "the control script stopped (program stop)"
+            lag_s = self._state_lag_s()
+        except RuntimeError as exc:  # ur_rtde's own error on a link that just went
+            return f"connection lost ({exc})"
+        if lag_s > STATE_LATENCY_LIMIT_S:
+            return (f"robot state {1e3 * lag_s:.0f} ms late (limit "
+                    f"{1e3 * STATE_LATENCY_LIMIT_S:.0f} ms): network latency")
+        return None
+
+    def _check_health(self) -> None:
+        problem = self._health_problem()
+        if problem is not None:
+            raise self._fault(problem)
+
+    @contextmanager
+    def _commanding(self, what: str) -> Iterator[None]:
+        """ur_rtde's own errors (``RuntimeError``) while reading or commanding, as a
+        ``DeviceFault`` named by the controller's state where it shows the cause."""
+        try:
+            yield
+        except DeviceFault:
+            raise
+        except RuntimeError as exc:
+            cause = self._health_problem() or "ur_rtde error"
+            raise self._fault(f"{cause}; {what} failed: {exc}") from None
+
+    def _check_tcp_moves(self, target: list[float]) -> None:
+        """Raise when the TCP reading has stayed bit-identical for ``FROZEN_TCP_S`` of robot
+        time while every servo target sent in that time lay ``FROZEN_TCP_OFFSET_M`` or more
+        from it (an arm held still may read the same pose)."""
+        pose = list(self._receive.getActualTCPPose())
+        now_s = self._receive.getTimestamp()
+        if pose != self._unchanged_pose or math.dist(target[:3], pose[:3]) < FROZEN_TCP_OFFSET_M:
+            self._unchanged_pose, self._stuck_since_s = pose, now_s
+            return
+        stuck_s = now_s - self._stuck_since_s
+        if stuck_s > FROZEN_TCP_S:
+            raise self._fault(f"frozen TCP reading: unchanged for {stuck_s:.2f} s while "
+                              f"commanded {1e3 * math.dist(target[:3], pose[:3]):.2f} mm away")
 
     def _require(self) -> Any:
         if self._control is None:
@@ -134,18 +223,26 @@ class UR10Arm(Arm):
 
     def tcp_pose(self) -> NDArray:
         self._require()
-        return np.asarray(self._receive.getActualTCPPose(), dtype=float)
+        with self._commanding("reading the TCP pose"):
+            self._check_health()
+            return np.asarray(self._receive.getActualTCPPose(), dtype=float)
 
     def servo(self, pose: NDArray) -> None:
         control = self._require()
         target = _pose_list("pose", pose)
         c = self.config
-        t_start = control.initPeriod()
-        control.servoL(
-            target, c.servo_speed_m_s, c.servo_acceleration_m_s2, c.servo_time_s,
-            c.servo_lookahead_s, c.servo_gain,
-        )  # fmt: skip
-        control.waitPeriod(t_start)
+        with self._commanding("servoL"):
+            self._check_health()
+            self._check_tcp_moves(target)
+            t_start = control.initPeriod()
+            accepted = control.servoL(
+                target, c.servo_speed_m_s, c.servo_acceleration_m_s2, c.servo_time_s,
+                c.servo_lookahead_s, c.servo_gain,
+            )  # fmt: skip
+            if not accepted:
+                self._check_health()  # names the cause where the state shows one
+                raise self._fault("servoL refused")
+            control.waitPeriod(t_start)
 
     def move_to(self, pose: NDArray, speed_m_s: float) -> None:
         control = self._require()
@@ -155,20 +252,34 @@ class UR10Arm(Arm):
                 f"speed_m_s must be in (0, {self.config.max_move_speed_m_s}], got {speed_m_s}"
             )
         self.stop()
-        if not control.moveL(target, speed_m_s, self.config.move_acceleration_m_s2):
-            raise RuntimeError("the UR controller did not complete moveL")
+        with self._commanding("moveL"):
+            self._check_health()
+            if not control.moveL(target, speed_m_s, self.config.move_acceleration_m_s2):
+                self._check_health()
+                raise self._fault("moveL did not complete")
 
     def stop(self) -> None:
+        """servoStop; a controller that no longer answers is logged, not raised, so that a
+        ``finally`` stopping the arm keeps the fault that brought it there."""
         if self._control is None:
             return
-        self._control.servoStop()
+        if not self._reachable():
+            log.error("servoStop not sent: the UR controller at %s is unreachable",
+                      self.config.host)
+            return
+        try:
+            if not self._control.servoStop():
+                log.warning("the UR controller refused servoStop (the script is not running)")
+        except RuntimeError as exc:
+            log.error("servoStop failed: %s", exc)
 
     def disconnect(self) -> None:
         if self._control is None:
             return
         try:
-            self._control.servoStop()
-            self._control.stopScript()
+            if self._reachable():
+                self.stop()
+                self._control.stopScript()
         finally:
             self._release()
         log.info("disconnected from UR at %s", self.config.host)

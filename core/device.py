@@ -14,6 +14,12 @@ class DeviceNotConnectedError(ConnectionError):
     """A device method that needs a connection was called before ``connect()``."""
 
 
+class DeviceFault(RuntimeError):
+    """A connected device failed during a run (a protective stop, a lost connection, stale or
+    frozen readings). Whoever raises it has stopped what it commands; the message names the
+    fault in one line."""
+
+
 class Device(abc.ABC):
     """``connect()`` / ``disconnect()``, ``is_connected``, and ``with device: ...``."""
 

@@ -195,6 +195,12 @@ class MjpegStreamServer:
         self._httpd: _StreamHTTPServer | None = None
         self._threads: list[threading.Thread] = []
         self.frames_published = 0
+        self._stalled = threading.Event()
+
+    def stall(self) -> None:
+        """Publish no more frames while keeping every connection open: a camera that hangs
+        (the driver's reads time out), unlike the end of the stream (an unplugged one)."""
+        self._stalled.set()
 
     @property
     def port(self) -> int:
@@ -249,6 +255,9 @@ class MjpegStreamServer:
         httpd, period_s = self._httpd, 1.0 / self._fps
         next_s = time.monotonic()
         while not httpd.stopping.wait(max(0.0, next_s - time.monotonic())):
+            if self._stalled.is_set():
+                next_s = time.monotonic() + period_s
+                continue
             data = self._source()
             httpd.newest.publish(data)
             if data is None:

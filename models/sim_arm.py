@@ -33,6 +33,14 @@ def _checked_pose(pose: NDArray) -> NDArray:
     return pose
 
 
+def arrived(T: NDArray, T_goal: NDArray) -> bool:
+    """Whether a tool at ``T`` has reached ``T_goal`` (``ARRIVED_M``, ``ARRIVED_RAD``)."""
+    position_error_m = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
+    cos_angle = (np.trace(T[:3, :3].T @ T_goal[:3, :3]) - 1) / 2
+    angle_rad = float(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
+    return position_error_m < ARRIVED_M and angle_rad < ARRIVED_RAD
+
+
 class ServoedTool(Protocol):
     """What the simulated arm may reach of the world (a ``SimWorld``): its tool and the clock.
 
@@ -111,11 +119,7 @@ class SimArm(Arm):
             raise
 
     def _arrived(self, T_goal: NDArray) -> bool:
-        T = self._tool.tcp_matrix()
-        position_error_m = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
-        cos_angle = (np.trace(T[:3, :3].T @ T_goal[:3, :3]) - 1) / 2
-        angle_rad = float(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
-        return position_error_m < ARRIVED_M and angle_rad < ARRIVED_RAD
+        return arrived(self._tool.tcp_matrix(), T_goal)
 
     def stop(self) -> None:
         self._tool.stop_tool()

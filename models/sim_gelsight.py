@@ -165,13 +165,15 @@ class SimGelSight(TactileSensor):
         while self._next_capture_s + latency_s <= self._pads.time_s:  # skip stale frames
             capture_s = self._next_capture_s
             self._next_capture_s = capture_s + self._interval_s()
-        return TactileFrame(t_s=capture_s, image=self._render(capture_s))
+        return TactileFrame(t_s=capture_s, image=self.render(capture_s))
 
     def _interval_s(self) -> float:
         jitter = self.config.frame_jitter_s
         return 1.0 / self.config.frame_rate_hz + float(self._rng.uniform(-jitter, jitter))
 
-    def _render(self, t_s: float) -> NDArray[np.uint8]:
+    def render(self, t_s: float) -> NDArray[np.uint8]:
+        """The gel image at world time ``t_s`` (recorded, so at most ~8 s old), as ``read``
+        returns it; for a twin whose clock someone else advances (``estac-twin``)."""
         c = self.config
         H = gel_homography(
             self._pads.head_offset_at(t_s),

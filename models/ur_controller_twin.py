@@ -183,6 +183,10 @@ class URControllerTwin:
         self._last_pose: NDArray | None = None
         self._tool_error_logged = False
         self._commands: deque[Command] = deque(maxlen=command_log_size)
+        self._first_command_s: dict[str, float] = {}
+        self._frozen_pose: NDArray | None = None  # fault: the reported TCP stops updating
+        self._state_latency_s = 0.0  # fault: every state package leaves this much later
+        self._delayed_states: deque[tuple[float, dict[str, Any]]] = deque()
         self._programs: list[tuple[float, str]] = []
 
         self._t0 = time.monotonic()
@@ -281,6 +285,11 @@ class URControllerTwin:
     def commands_since(self, t_s: float) -> list[Command]:
         return [c for c in self.commands if c.t_s >= t_s]
 
+    def first_command_s(self, name: str) -> float | None:
+        """When the first ``name`` command (``servoL`` ...) arrived, twin clock; None: not yet."""
+        with self._lock:
+            return self._first_command_s.get(name)
+
     @property
     def programs(self) -> list[tuple[float, str]]:
         """(t_s, name) of every program that arrived on the script ports."""
@@ -318,6 +327,20 @@ class URControllerTwin:
         ``runtime_state`` becomes STOPPED, so ``isProgramRunning()`` turns false."""
         with self._lock:
             self._end_program("program_stop()")
+
+    def freeze_tcp(self) -> None:
+        """The reported TCP pose (actual and target, speeds zero) stays what it is now while
+        the tool goes on moving: a stale or failed encoder reading, as a client sees it."""
+        with self._lock:
+            self._frozen_pose = self._last_pose
+
+    def set_state_latency(self, latency_s: float) -> None:
+        """Every robot-state package from now on leaves ``latency_s`` after its cycle (its
+        timestamp unchanged), as a congested network delivers them; commands are not delayed."""
+        if not (np.isfinite(latency_s) and latency_s >= 0.0):
+            raise ValueError(f"latency_s must be finite and >= 0, got {latency_s}")
+        with self._lock:
+            self._state_latency_s = float(latency_s)
 
     def disconnect_clients(self, timeout_s: float = JOIN_TIMEOUT_S) -> None:
         """Close every client connection (the listeners stay), as a network loss would."""
@@ -410,7 +433,11 @@ class URControllerTwin:
         while not self._stop.is_set():
             next_s += period_s
             try:
-                self._publish(self._tick(period_s))
+                state = self._tick(period_s)
+                with self._lock:
+                    self._delayed_states.append((time.monotonic() + self._state_latency_s, state))
+                while self._delayed_states and self._delayed_states[0][0] <= time.monotonic():
+                    self._publish(self._delayed_states.popleft()[1])
             except Exception:
                 log.exception("UR twin clock tick failed")
             delay_s = next_s - time.monotonic()
@@ -445,6 +472,8 @@ class URControllerTwin:
             last = pose if self._last_pose is None else self._last_pose
             speed = (pose - last) / dt_s  # rotation: rotvec difference, fine for small steps
             self._last_pose = pose
+            if self._frozen_pose is not None:
+                pose, speed = self._frozen_pose, np.zeros(6)
             state = {**self._inputs, **self._outputs, **self._safety_values()}
         state.update(
             timestamp=time.monotonic() - self._t0,
@@ -687,7 +716,9 @@ class URControllerTwin:
             command = values.get(register, 0)
             if command:
                 args = tuple(v for n, v in values.items() if n != register)
-                self._commands.append(Command(t_s, command_name(command), args))
+                name = command_name(command)
+                self._commands.append(Command(t_s, name, args))
+                self._first_command_s.setdefault(name, t_s)
 
     # ------------------------------------------------------------ dashboard
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from estac.models.catalogue import InsertionObject
     from estac.perception.segmentation import SegmenterOptions
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,56 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags every tool understands."""
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress at INFO")
     parser.add_argument("--debug", action="store_true", help="log at DEBUG, show tracebacks")
+
+
+def tool_parser(prog: str, doc: str | None) -> argparse.ArgumentParser:
+    """An entry point's parser: its module docstring's first line as the description, the
+    rest (examples, exit status) as the epilog, and the flags every tool understands."""
+    text = doc or ""
+    parser = argparse.ArgumentParser(
+        prog=prog, description=text.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=text.split("\n", 2)[-1],
+    )
+    add_common_arguments(parser)
+    return parser
+
+
+def add_object_arguments(parser: argparse.ArgumentParser) -> None:
+    """Which object: a catalogue id (with the AutoMate folder and chamfer) or a user's YAML."""
+    from estac.models.catalogue import PAPER_CHAMFER_MM
+
+    parser.add_argument("--object", default="00015", help="catalogue id (default: 00015)")
+    parser.add_argument("--object-file", type=Path, help="a user object (YAML) to insert")
+    parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
+    parser.add_argument(
+        "--chamfer-mm", type=float,
+        help=f"chamfer on the opening and the tip (default: {PAPER_CHAMFER_MM} for AutoMate, "
+        "as designed for locks; 0: as released)",
+    )
+
+
+def object_from_args(args: argparse.Namespace) -> InsertionObject:
+    """The object ``add_object_arguments``' flags name; ValueError names the bad flag."""
+    from estac.models.catalogue import (
+        LOCK_IDS,
+        PAPER_CHAMFER_MM,
+        ChamferError,
+        get_object,
+        load_object_file,
+    )
+
+    if args.object_file is not None:
+        if args.chamfer_mm is not None:
+            raise ValueError(f"--chamfer-mm does not apply to --object-file: set chamfer_mm in "
+                             f"{args.object_file}")
+        return load_object_file(args.object_file)
+    chamfer_mm = args.chamfer_mm
+    if chamfer_mm is None and args.object not in LOCK_IDS:
+        chamfer_mm = PAPER_CHAMFER_MM
+    try:
+        return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
+    except ChamferError as exc:
+        raise ValueError(f"--chamfer-mm {exc.detail}") from exc
 
 
 def add_perception_arguments(parser: argparse.ArgumentParser) -> None:

@@ -218,15 +218,17 @@ def build_hardware_devices(
     gelsight_device: int | str,
     hand_eye_path: str | Path,
     prompt_px: tuple[float, float] | None = None,
+    camera_recording: Path | None = None,
 ) -> Devices:
-    """UR10 over ur-rtde, a GelSight Mini, a RealSense; nothing connects until ``with``."""
-    from estac.perception.cameras import RealSenseCamera
+    """UR10 over ur-rtde, a GelSight Mini, a RealSense (or its recording, played back by
+    librealsense); nothing connects until ``with``."""
+    from estac.perception.cameras import RealSenseCamera, RealSenseConfig
     from estac.tactile.gelsight import GelSightMini, GelSightMiniConfig
 
     return Devices(
         arm=UR10Arm(ur10_config),
         tactile=GelSightMini(GelSightMiniConfig(device=gelsight_device)),
-        camera=RealSenseCamera(),
+        camera=RealSenseCamera(RealSenseConfig(playback_file=camera_recording)),
         T_tcp_cam=load_hand_eye(hand_eye_path),
         prompt_px=prompt_px,
     )
@@ -244,8 +246,11 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
         default=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         help="flange -> object tip, metres and rotation vector (default: the flange)",
     )
-    group.add_argument("--gelsight", help="GelSight Mini: index, /dev/videoN or by-id name")
+    group.add_argument("--gelsight",
+                       help="GelSight Mini: index, /dev/videoN, by-id name or stream URL")
     group.add_argument("--camera", choices=("sim", "realsense"), default="sim")
+    group.add_argument("--camera-recording", type=Path, metavar="FILE",
+                       help="--camera realsense from a recording (.bag/.db3) instead of a device")
     group.add_argument("--hand-eye", type=Path, help="JSON with the 4x4 T_tcp_cam (metres)")
     group.add_argument("--prompt", type=float, nargs=2, metavar=("U", "V"),
                        help="pixel on the target in the camera image (hardware)")
@@ -269,8 +274,8 @@ DEVICE_KINDS: Registry[DeviceKind] = Registry("device set")
 def _sim_devices(
     args: argparse.Namespace, obj: InsertionObject, seed: int, init_mode: str
 ) -> Devices:
-    if args.camera != "sim" or args.gelsight:
-        raise ValueError("--camera realsense and --gelsight need --robot ur10")
+    if args.camera != "sim" or args.gelsight or args.camera_recording:
+        raise ValueError("--camera realsense, --camera-recording and --gelsight need --robot ur10")
     return build_sim_devices(obj, seed, twin_sensors(init_mode, args.sensor_errors))
 
 
@@ -295,9 +300,12 @@ def _ur10_devices(
         missing.append("--camera realsense")
     if missing:
         raise ValueError(f"--robot ur10 also needs {', '.join(missing)}")
+    if args.camera_recording is not None and not args.camera_recording.is_file():
+        raise ValueError(f"--camera-recording {args.camera_recording}: no such file")
     gelsight = int(args.gelsight) if args.gelsight.isdigit() else args.gelsight
     prompt = tuple(args.prompt) if args.prompt else None
-    return build_hardware_devices(ur10_config, gelsight, args.hand_eye, prompt)
+    return build_hardware_devices(ur10_config, gelsight, args.hand_eye, prompt,
+                                  args.camera_recording)
 
 
 def build_devices(

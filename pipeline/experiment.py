@@ -87,7 +87,7 @@ START_COLUMNS = ("start_x_mm", "start_y_mm", "start_z_mm",
                  "start_rx_deg", "start_ry_deg", "start_rz_deg")
 RESULT_COLUMNS = (
     "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
-    "true_depth_mm", "max_strain_px", "te_mm", "re_deg", "geometry_source",
+    "true_depth_mm", "true_lateral_mm", "max_strain_px", "te_mm", "re_deg", "geometry_source",
 )
 COLUMNS = (*KEY_COLUMNS, "spec_id", "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS)
 

@@ -17,6 +17,12 @@ import numpy as np
 
 from estac.core.strain_limits import PAPER_STRAIN_LIMITS
 from estac.pipeline import paper_results as paper
+from estac.pipeline.failure_modes import (
+    MODES,
+    PAPER_FAILURES,
+    PAPER_UNRECORDED,
+    failure_mode,
+)
 
 Row = dict[str, str]
 GROUP_COLUMNS = ("object", "chamfer_mm", "init", "controller")
@@ -220,6 +226,47 @@ SUMMARY_SELECTIONS: dict[str, dict[str, Callable[[Row], bool]]] = {
 }
 
 
+def _number(text: str) -> float | None:
+    return float(text) if text not in ("", None) else None
+
+
+def row_failure_mode(row: Row) -> str:
+    """``failure_mode`` of a failed row (``estac.pipeline.failure_modes``)."""
+    return failure_mode(row["stop_reason"], _number(row["true_depth_mm"]),
+                        _number(row.get("true_lateral_mm", "")))
+
+
+def failure_counts(rows: Sequence[Row]) -> dict[str, Counter[str]]:
+    """Per object, how many of its failed trials ended in each mode."""
+    counts: dict[str, Counter[str]] = {}
+    for row in outcomes(rows):
+        if not is_success(row):
+            counts.setdefault(row["object"], Counter())[row_failure_mode(row)] += 1
+    return counts
+
+
+def failure_table(rows: Sequence[Row]) -> list[str]:
+    """Failures per object and mode; beside the locks, the paper's counts (its experiments 1
+    and 2 together, so a single preset's run shows fewer)."""
+    counts = failure_counts(rows)
+    if not counts:
+        return []
+    objects = _objects(list(outcomes(rows)), first=list(PAPER_FAILURES))
+    with_paper = any(obj in PAPER_FAILURES for obj in counts)
+    lines = _markdown(
+        ["object", "failed", *MODES],
+        ([obj, str(sum(counts.get(obj, Counter()).values())),
+          *(f"{counts.get(obj, Counter())[mode]}" + (
+              f" / {PAPER_FAILURES[obj].get(mode, 0)}" if obj in PAPER_FAILURES else "")
+            for mode in MODES)]
+         for obj in objects if obj in counts or obj in PAPER_FAILURES))
+    if with_paper:
+        lines += ["", "Cells: ours / the paper's (its one-axis and random 6-DoF experiments "
+                  f"together, 360 trials; {PAPER_UNRECORDED} more failures unrecorded there). "
+                  "Modes from the tip's final place (estac.pipeline.failure_modes)."]
+    return lines
+
+
 def summary_lines(preset: str, rows: Sequence[Row]) -> list[dict[str, object]]:
     """Our figure beside the paper's summary number, for each one this preset measures."""
     found = []
@@ -241,10 +288,11 @@ def group_stats(rows: Sequence[Row]) -> list[dict[str, object]]:
                             lambda r: tuple(r[c] for c in GROUP_COLUMNS)).items():
         s = stats(members)
         reasons = Counter(r["stop_reason"].split(":")[0] for r in members)
+        modes = Counter(row_failure_mode(r) for r in members if not is_success(r))
         found.append({**dict(zip(GROUP_COLUMNS, key, strict=True)), "n": s.n,
                       "successes": s.successes, "success_rate": s.successes / s.n,
                       "mean_insertion_time_s": s.mean_time_s,
-                      "stop_reasons": dict(reasons)})
+                      "stop_reasons": dict(reasons), "failure_modes": dict(modes)})
     return found
 
 
@@ -353,6 +401,9 @@ def tables_markdown(preset: str, rows: Sequence[Row]) -> str:
               f"{_pct(s['success_pct'])} / {_pct(s['paper_success_pct'])}",
               f"{_pct(s['mean_insertion_time_s'])} / {_pct(s['paper_mean_insertion_time_s'])}"]
              for s in summary)), ""]
+    failures = failure_table(rows)
+    if failures:
+        lines += ["## Failure modes", "", *failures, ""]
     lines += ["## Per condition", "", *_markdown(
         [*GROUP_COLUMNS, "n", "success %", "mean time (s)", "stops"],
         ([*(str(g[c]) for c in GROUP_COLUMNS), str(g["n"]), _pct(100 * g["success_rate"]),

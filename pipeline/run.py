@@ -9,7 +9,9 @@ Examples::
         --camera realsense --hand-eye hand_eye.json   # the real UR10, GelSight Mini, RealSense
 
 Exit status: 0 when the object went in (confirmed by ground truth in simulation), 1 when the
-trial stopped otherwise (the reason is printed), 2 for bad input or a device problem. Bad
+trial stopped otherwise (the reason is printed), 2 for bad input or a device fault (a
+protective stop, a lost connection, late or frozen robot state, a tactile sensor that sends
+no frames: the arm is stopped, the recording closed, the fault named). Bad
 input is refused before any device connects: a start outside the safety arena, a chamfer
 the part cannot take, an output path that cannot be written, a seed outside 0..2**32-1.
 
@@ -32,23 +34,21 @@ from pathlib import Path
 
 from estac.control.controllers import CONTROLLERS
 from estac.control.insertion import IterationSample
+from estac.control.safety import StopReason
+from estac.core.device import DeviceFault
 from estac.core.recording import Recorder
-from estac.models.catalogue import (
-    LOCK_IDS,
-    PAPER_CHAMFER_MM,
-    ChamferError,
-    get_object,
-    load_object_file,
-)
 from estac.models.provenance import describe_object
 from estac.pipeline.cli import (
-    add_common_arguments,
+    EXIT_USER_ERROR,
+    add_object_arguments,
     add_perception_arguments,
     check_output_path,
     check_seed,
+    object_from_args,
     package_versions,
     run_tool,
     segmenter_options,
+    tool_parser,
 )
 from estac.pipeline.devices import Devices, add_device_arguments, build_devices
 from estac.pipeline.recorded_devices import RecordedArm, RecordedCamera, RecordedTactile
@@ -57,26 +57,19 @@ from estac.pipeline.trial import InitSpec, TrialResult, TrialSpec, insertion_con
 log = logging.getLogger(__name__)
 
 PROGRESS_EVERY_S = 5.0  # insertion progress lines, sensor clock
+_FAULTS = {
+    StopReason.SENSOR_TIMEOUT.value: "the tactile sensor sent no frame in time (sensor_timeout)",
+    StopReason.STALE_SENSOR.value: "the tactile sensor's frames are too old (stale_sensor)",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="estac-pipeline", description=__doc__.split("\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2],
-    )
-    add_common_arguments(parser)
-    parser.add_argument("--object", default="00015", help="catalogue id (default: 00015)")
-    parser.add_argument("--object-file", type=Path, help="a user object (YAML) to insert")
-    parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
+    parser = tool_parser("estac-pipeline", __doc__)
+    add_object_arguments(parser)
     parser.add_argument("--seed", type=int, default=0)
     add_perception_arguments(parser)
     parser.add_argument("--controller", default="esc", metavar="NAME",
                         help=f"{', '.join(CONTROLLERS)} (default: esc)")
-    parser.add_argument(
-        "--chamfer-mm", type=float,
-        help=f"chamfer on the opening and the tip (default: {PAPER_CHAMFER_MM} for AutoMate, "
-        "as designed for locks; 0: as released)",
-    )
     parser.add_argument(
         "--init", nargs="+", default=["vision"], metavar="MODE",
         help="vision | aligned | random6dof | perturb AXIS=VALUE... (x, y, z mm; rx, ry, rz deg)",
@@ -109,21 +102,6 @@ def _spec(args: argparse.Namespace) -> TrialSpec:
         segmenter_options=segmenter_options(args), max_time_s=args.max_time_s,
         standoff_m=args.standoff_mm * 1e-3,
     )
-
-
-def _object(args: argparse.Namespace):
-    if args.object_file is not None:
-        if args.chamfer_mm is not None:
-            raise ValueError(f"--chamfer-mm does not apply to --object-file: set chamfer_mm in "
-                             f"{args.object_file}")
-        return load_object_file(args.object_file)
-    chamfer_mm = args.chamfer_mm
-    if chamfer_mm is None and args.object not in LOCK_IDS:
-        chamfer_mm = PAPER_CHAMFER_MM
-    try:
-        return get_object(args.object, assets_dir=args.assets, chamfer_mm=chamfer_mm)
-    except ChamferError as exc:
-        raise ValueError(f"--chamfer-mm {exc.detail}") from exc
 
 
 class ProgressPrinter:
@@ -202,10 +180,14 @@ def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> Tr
             if phase != "insert":  # insertion samples have their own topic
                 recorder.write("/events", clock(), {"phase": phase, **figures})
 
-        with devices:
-            result = run_trial(
-                devices, obj, spec, progress_and_events, _record(recorder, clock)
-            )
+        try:
+            with devices:
+                result = run_trial(
+                    devices, obj, spec, progress_and_events, _record(recorder, clock)
+                )
+        except DeviceFault as fault:
+            recorder.write("/events", clock(), {"phase": "fault", "reason": str(fault)})
+            raise
         recorder.write("/result", clock(), result.to_json())
         return result
 
@@ -213,7 +195,7 @@ def _run(args: argparse.Namespace, devices: Devices, obj, spec: TrialSpec) -> Tr
 def _body(args: argparse.Namespace) -> int:
     _check_outputs(args)
     spec = _spec(args)
-    obj = _object(args)
+    obj = object_from_args(args)
     devices = build_devices(args, obj, spec.seed, spec.init.mode)
     result = _run(args, devices, obj, spec)
     if args.plot is not None and spec.controller != "cma":  # the ESC's signals
@@ -234,6 +216,9 @@ def _body(args: argparse.Namespace) -> int:
               f"{'inserted' if result.success else 'NOT inserted'} ({result.stop_reason}) after "
               f"{result.insertion_time_s:.1f} s; depth {result.final_depth_mm:.2f} mm{truth}; "
               f"max strain {result.max_strain_px:.1f} px; wall {result.wall_time_s:.1f} s")
+    if StopReason(result.stop_reason).is_device_fault:
+        print(f"estac-pipeline: device fault: {_FAULTS[result.stop_reason]}", file=sys.stderr)
+        return EXIT_USER_ERROR
     if not result.success:
         reason = result.stop_reason
         if result.controller_success:  # the arm says in, ground truth says otherwise

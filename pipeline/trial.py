@@ -37,6 +37,7 @@ from estac.perception.segmentation import (
 )
 from estac.perception.start_pose import start_pose
 from estac.pipeline.devices import Devices
+from estac.pipeline.failure_modes import failure_mode
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +185,8 @@ class TrialResult:
             "pose_error": self.pose_error,
             "geometry_source": self.geometry_source,
             "judge": self.judge,
+            "failure_mode": None if self.success else failure_mode(
+                self.stop_reason, self.true_depth_mm, self.true_lateral_mm),
         }
 
 

@@ -22,5 +22,5 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first and pinned: the CPU build; an unpinned torch would pull a multi-GB CUDA build.
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[learned,dev,ray]"
+.venv/bin/python -m pip install -q -e ".[learned,dev,ray,realsense]"
 echo "setup: .venv ready"

@@ -13,6 +13,7 @@ import pytest
 from contracts import ArmContract
 
 from estac.control.ur10 import UR10Arm, UR10Config
+from estac.core.device import DeviceFault
 from estac.pipeline.devices import add_device_arguments, ur10_config_from_args
 
 TCP_OFFSET = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
@@ -27,6 +28,10 @@ class FakeRobot:
         self.calls: list[tuple[str, tuple]] = []
         self.connected = True
         self.states = 0  # robot-state packages the receive interface has seen
+        self.protective_stopped = False
+        self.program_running = True
+        self.frozen = False  # the TCP reading stops following the commands
+        self.state_late_s = 0.0  # the state stream's delay
 
     def names(self) -> list[str]:
         return [name for name, _ in self.calls]
@@ -52,8 +57,17 @@ class FakeControl:
 
     def servoL(self, pose, speed, acceleration, time_s, lookahead_s, gain):
         self._log("servoL", pose, speed, acceleration, time_s, lookahead_s, gain)
-        self._robot.pose = list(pose)
+        if self._robot.protective_stopped or not self._robot.program_running:
+            return False
+        if not self._robot.frozen:
+            self._robot.pose = list(pose)
         return True
+
+    def isConnected(self):
+        return self._robot.connected
+
+    def isProgramRunning(self):
+        return self._robot.program_running
 
     def moveL(self, pose, speed, acceleration):
         self._log("moveL", pose, speed, acceleration)
@@ -82,7 +96,16 @@ class FakeReceive:
     def getTimestamp(self):
         """The controller's clock in the newest state: 8 ms a state, a state a call."""
         self._robot.states += 1
-        return 0.008 * self._robot.states
+        return 0.008 * self._robot.states - self._robot.state_late_s
+
+    def isConnected(self):
+        return self._robot.connected
+
+    def isProtectiveStopped(self):
+        return self._robot.protective_stopped
+
+    def isEmergencyStopped(self):
+        return False
 
     def disconnect(self):
         self._robot.calls.append(("receive.disconnect", ()))
@@ -152,6 +175,74 @@ def test_every_exit_path_stops_servo_and_script(robot):
     names = robot.names()
     assert names[-4:] == ["servoStop", "stopScript", "control.disconnect", "receive.disconnect"]
     assert not arm.is_connected
+
+
+def _assert_stopped_after_the_fault(robot: FakeRobot, last_motion: str = "servoL") -> None:
+    names = robot.names()
+    assert "servoStop" in names[names.index(last_motion):]
+    after_stop = names[len(names) - names[::-1].index("servoStop"):]
+    assert "servoL" not in after_stop and "moveL" not in after_stop
+
+
+@pytest.mark.parametrize(("fault", "reason"), [
+    ("protective_stopped", "protective stop"),
+    ("program_running", r"the control script stopped \(program stop\)"),
+    ("connected", "connection lost"),
+])
+def test_a_controller_fault_stops_the_arm_and_is_named(robot, fault, reason):
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        arm.servo(np.array(START_POSE))
+        setattr(robot, fault, not getattr(robot, fault))
+        with pytest.raises(DeviceFault, match=f"UR controller at ur10.test: {reason}"):
+            arm.servo(np.array(START_POSE))
+        if fault == "connected":  # nothing can reach it: ur_rtde would only retry the link
+            assert "servoStop" not in robot.names()[robot.names().index("servoL"):]
+        else:
+            _assert_stopped_after_the_fault(robot)
+        robot.connected = True  # let the session close
+
+
+def test_a_refused_servol_is_a_fault_even_when_the_state_shows_none(robot, monkeypatch):
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        monkeypatch.setattr(FakeControl, "servoL", lambda self, *args: False)
+        with pytest.raises(DeviceFault, match="servoL refused"):
+            arm.servo(np.array(START_POSE))
+        assert robot.names()[-1] == "servoStop"
+
+
+def test_an_sdk_error_mid_session_is_a_fault_named_by_the_state(robot, monkeypatch):
+    """ur_rtde throws ("Operation canceled") when the link drops under a call."""
+    def dropped(self, *args):
+        robot.connected = False
+        raise RuntimeError("Operation canceled")
+
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        monkeypatch.setattr(FakeControl, "servoL", dropped)
+        with pytest.raises(DeviceFault, match="connection lost; servoL failed: Operation canc"):
+            arm.servo(np.array(START_POSE))
+        robot.connected = True
+
+
+def test_late_robot_state_is_a_fault(robot):
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        arm.tcp_pose()
+        robot.state_late_s = 0.2
+        with pytest.raises(DeviceFault, match=r"robot state \d+ ms late \(limit 100 ms\)"):
+            arm.tcp_pose()
+        assert robot.names()[-1] == "servoStop"
+
+
+def test_a_frozen_tcp_reading_is_a_fault_a_still_arm_is_not(robot):
+    target = np.array(START_POSE)
+    with UR10Arm(UR10Config(host="ur10.test")) as arm:
+        for _ in range(40):  # holding still: the reading may stay put
+            arm.servo(target)
+        robot.frozen = True
+        with pytest.raises(DeviceFault, match="frozen TCP reading"):
+            for step in range(1, 40):
+                arm.servo(target + np.array([0.0005 * step, 0, 0, 0, 0, 0]))
+        assert step > 10  # after FROZEN_TCP_S of robot time, not at the first still reading
+        _assert_stopped_after_the_fault(robot)
 
 
 def test_move_to_stops_servoing_first(robot):

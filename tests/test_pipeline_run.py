@@ -35,7 +35,7 @@ from estac.pipeline.trial import (
 JSON_KEYS = {
     "object", "success", "stop_reason", "controller_success", "insertion_time_s",
     "wall_time_s", "final_depth_mm", "true_depth_mm", "true_lateral_mm", "max_strain_px",
-    "pose_error", "geometry_source", "judge",
+    "pose_error", "geometry_source", "judge", "failure_mode",
 }
 DEPTH_00346_MM = 4.52  # the AutoMate mesh's, with the paper's chamfer
 
