@@ -7,10 +7,11 @@ exceeded (3), and 5 failures whose reason was not recorded. Here a failure is so
 the held tip ended (ground truth, for judging only, never seen by the controllers):
 
 - ``strain abort``: the controller stopped on the strain limit, wherever the tip was;
-- ``wedged``: the tip entered the hole (``ENTERED_MM`` or deeper) and stopped short of depth;
-- ``caught at the entrance``: not entered, within ``AT_ENTRANCE_MM`` of the hole's axis;
-- ``off the hole``: not entered and farther off: on the face beside the opening (L3's flat
-  face, over L2's raised keyhole rim);
+- ``off the hole``: the tip more than ``IN_HOLE_MM`` from the hole's axis: on the face beside
+  the opening (L3's flat face), or over L2's raised keyhole rim and down the face that slopes
+  away from it, which can leave the tip below the mouth's plane;
+- ``wedged``: on the axis, ``ENTERED_MM`` or more into the hole, short of full depth;
+- ``caught at the entrance``: on the axis, not that far in;
 - ``not judged``: no ground truth (a hardware row), as the paper's 5 unrecorded.
 """
 
@@ -24,7 +25,7 @@ NOT_JUDGED = "not judged"
 MODES = (WEDGED, AT_ENTRANCE, OFF_THE_HOLE, STRAIN_ABORT, NOT_JUDGED)
 
 ENTERED_MM = 2.0  # the keys' tips are chamfered 0.3-0.7 mm: 2 mm in is past any chamfer
-AT_ENTRANCE_MM = 1.5  # the keyways are 2.3 mm and more across: 1.5 mm off is still at the mouth
+IN_HOLE_MM = 1.5  # the keyways are 2.3 mm and more across: within 1.5 mm is at or in the mouth
 
 # The paper's counts per lock and mode (experiments 1 and 2 together). Its 3 strain aborts
 # come with L3's two difficulties ("these two issues"), so they are L3's.
@@ -44,6 +45,6 @@ def failure_mode(stop_reason: str, true_depth_mm: float | None,
         return STRAIN_ABORT
     if true_depth_mm is None or true_lateral_mm is None:
         return NOT_JUDGED
-    if true_depth_mm >= ENTERED_MM:
-        return WEDGED
-    return AT_ENTRANCE if true_lateral_mm <= AT_ENTRANCE_MM else OFF_THE_HOLE
+    if true_lateral_mm > IN_HOLE_MM:
+        return OFF_THE_HOLE
+    return WEDGED if true_depth_mm >= ENTERED_MM else AT_ENTRANCE

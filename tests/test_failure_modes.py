@@ -23,6 +23,7 @@ from estac.pipeline.failure_modes import (
     ("timeout", 1.9, 0.9, AT_ENTRANCE),
     ("success", 0.5, 1.5, AT_ENTRANCE),  # the controller's claim the judge refused
     ("timeout", 0.1, 1.6, OFF_THE_HOLE),
+    ("timeout", 2.4, 6.3, OFF_THE_HOLE),  # over L2's raised rim, down the face beside it
     ("following_error", -0.5, 4.0, OFF_THE_HOLE),
     ("timeout", None, None, NOT_JUDGED),
 ])
