@@ -38,6 +38,7 @@ STATE_LATENCY_LIMIT_S = 0.1
 # least FROZEN_TCP_OFFSET_M away is a frozen reading: encoders always move a moving arm.
 FROZEN_TCP_S = 0.25
 FROZEN_TCP_OFFSET_M = 1e-4
+LINK_LOST = "connection lost"
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class UR10Arm(Arm):
         self.config = config
         self._control: Any = None
         self._receive: Any = None
+        self._link_lost = False  # once lost, nothing more is sent: only the release
         self._clock_offset_s = math.inf  # least (local clock - robot clock) seen: no latency
         self._unchanged_pose: list[float] | None = None  # the TCP reading last seen, and ...
         self._stuck_since_s = 0.0  # ... the robot time since which targets lie away from it
@@ -115,6 +117,7 @@ class UR10Arm(Arm):
             raise RuntimeError(f"UR10Arm needs the ur-rtde package: {exc}") from None
 
         host = self.config.host
+        self._link_lost = False
         try:
             with native_output_logged(log, f"ur_rtde connecting to {host}"):
                 self._receive = rtde_receive.RTDEReceiveInterface(host)
@@ -153,13 +156,19 @@ class UR10Arm(Arm):
         return offset_s - self._clock_offset_s
 
     def _fault(self, what: str) -> DeviceFault:
-        """Stop the arm (as far as the controller still listens) and name the fault."""
+        """Stop the arm (as far as the controller still listens) and name the fault. After a
+        lost link nothing more is sent (see ``_reachable``)."""
+        self._link_lost = self._link_lost or what.startswith(LINK_LOST)
         self.stop()
         return DeviceFault(f"UR controller at {self.config.host}: {what}")
 
     def _reachable(self) -> bool:
-        """Whether the control interface still holds its link. A command sent without one
-        enters ur_rtde's reconnect, which retries for as long as the controller is gone."""
+        """Whether commands may still go to the controller: not once its link was lost. A
+        command then enters ur_rtde's own reconnect, which retries for as long as the
+        controller is gone and, racing the interface's receive thread that reconnects too,
+        has crashed ur_rtde 1.6.5 (heap corruption; docs/decisions.md)."""
+        if self._link_lost:
+            return False
         try:
             return bool(self._control.isConnected())
         except RuntimeError:
@@ -170,7 +179,7 @@ class UR10Arm(Arm):
         receive, control = self._receive, self._control
         try:
             if not (receive.isConnected() and control.isConnected()):
-                return "connection lost"
+                return LINK_LOST
             if receive.isProtectiveStopped():
                 return "protective stop"
             if receive.isEmergencyStopped():
@@ -179,7 +188,7 @@ class UR10Arm(Arm):
                 return "the control script stopped (program stop)"
             lag_s = self._state_lag_s()
         except RuntimeError as exc:  # ur_rtde's own error on a link that just went
-            return f"connection lost ({exc})"
+            return f"{LINK_LOST} ({exc})"
         if lag_s > STATE_LATENCY_LIMIT_S:
             return (f"robot state {1e3 * lag_s:.0f} ms late (limit "
                     f"{1e3 * STATE_LATENCY_LIMIT_S:.0f} ms): network latency")
@@ -200,6 +209,7 @@ class UR10Arm(Arm):
             raise
         except RuntimeError as exc:
             cause = self._health_problem() or "ur_rtde error"
+            self._link_lost = True  # the library failed under a call: send it nothing more
             raise self._fault(f"{cause}; {what} failed: {exc}") from None
 
     def _check_tcp_moves(self, target: list[float]) -> None:

@@ -220,7 +220,9 @@ def test_an_sdk_error_mid_session_is_a_fault_named_by_the_state(robot, monkeypat
         monkeypatch.setattr(FakeControl, "servoL", dropped)
         with pytest.raises(DeviceFault, match="connection lost; servoL failed: Operation canc"):
             arm.servo(np.array(START_POSE))
-        robot.connected = True
+        robot.connected = True  # ur_rtde reconnected by itself: still nothing more is sent
+        arm.stop()
+    assert robot.names()[-3:] == ["initPeriod", "control.disconnect", "receive.disconnect"]
 
 
 def test_late_robot_state_is_a_fault(robot):
