@@ -78,6 +78,13 @@ def _xfail_if_ur_rtde_crashed(returncode: int | None, stderr: str) -> None:
         pytest.xfail("ur_rtde 1.6.5 crashed in its concurrent reconnect")
 
 
+def _verdict_line(stderr: str) -> str:
+    """The pipeline's own last line: ur_rtde's threads may still print after it."""
+    ours = [line for line in stderr.splitlines() if line.startswith("estac-pipeline: ")]
+    assert ours, stderr[-3000:]
+    return ours[-1]
+
+
 def _start_twin(host: str, *args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "estac.pipeline.twin", "--host", host, *args],
@@ -180,8 +187,7 @@ def test_each_fault_stops_the_arm_names_itself_and_finalises_the_recording(
     _xfail_if_ur_rtde_crashed(run.pipeline.returncode, run.pipeline.stderr)
     assert run.pipeline.returncode == 2, run.pipeline.stderr[-3000:]
     assert "Traceback" not in run.pipeline.stderr
-    last_line = run.pipeline.stderr.strip().splitlines()[-1]
-    assert last_line.startswith("estac-pipeline: ")
+    last_line = _verdict_line(run.pipeline.stderr)
     assert re.search(message, last_line), last_line
     recording = read_recording(run.recording)
     assert not recording.truncated
@@ -226,7 +232,7 @@ def test_a_controller_that_vanishes_mid_insertion_ends_the_run_at_once() -> None
         _stop(twin)
         if pipeline is not None:
             _stop(pipeline)
-    last_line = [line for line in lines if line.strip()][-1]
+    last_line = _verdict_line("".join(lines))
     assert last_line.startswith("estac-pipeline: error: UR controller at 127.0.0.80: "
                                 "connection lost"), last_line
 
