@@ -1,6 +1,7 @@
 """``UR10Arm``: the ``Arm`` interface over ur-rtde, with the servoL settings the authors used.
 
-ur-rtde is imported inside ``connect()``, so this module imports (and its config validates)
+ur-rtde runs in a child process (``estac.control.ur_rtde_session``: it can crash natively
+when the link drops), imported only there, so this module imports (and its config validates)
 without the SDK. The robot's address and the tool offset come from ``UR10Config`` (set from
 the command line or a config file), never from code.
 
@@ -15,17 +16,17 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from estac.control.arm import Arm
+from estac.control.ur_rtde_session import RobotState, open_isolated_session
 from estac.core.device import DeviceFault, DeviceNotConnectedError
-from estac.core.native_output import native_output_logged
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,15 @@ STATE_LATENCY_LIMIT_S = 0.1
 FROZEN_TCP_S = 0.25
 FROZEN_TCP_OFFSET_M = 1e-4
 LINK_LOST = "connection lost"
+MOVE_TIMEOUT_MARGIN_S = 5.0  # a moveL's answer may come this long after its nominal duration
+
+
+class Session(Protocol):
+    """``UrRtdeSession``'s methods, called by name (in a child process, or here)."""
+
+    def call(self, method: str, *args: Any, timeout_s: float | None = None) -> Any: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -88,16 +98,18 @@ def _pose_list(name: str, pose: NDArray) -> list[float]:
 class UR10Arm(Arm):
     """A UR10 (any e-Series/CB3 UR) servoed through ur-rtde's control and receive interfaces.
 
-    Every reading and command checks the controller's health first: a lost connection, a
-    protective stop, a stopped control script, robot state arriving late
-    (``STATE_LATENCY_LIMIT_S``) or a frozen TCP reading (``FROZEN_TCP_S``) stop the arm and
-    raise ``DeviceFault`` naming the fault.
+    Every reading and command checks the controller's health first: a lost connection (ur_rtde
+    crashing among them), a protective stop, a stopped control script, robot state arriving
+    late (``STATE_LATENCY_LIMIT_S``) or a frozen TCP reading (``FROZEN_TCP_S``) stop the arm
+    and raise ``DeviceFault`` naming the fault. ``open_session(host)`` makes the ur_rtde
+    session (by default in a child process).
     """
 
-    def __init__(self, config: UR10Config) -> None:
+    def __init__(self, config: UR10Config,
+                 open_session: Callable[[str], Session] = open_isolated_session) -> None:
         self.config = config
-        self._control: Any = None
-        self._receive: Any = None
+        self._open_session = open_session
+        self._session: Session | None = None
         self._link_lost = False  # once lost, nothing more is sent: only the release
         self._clock_offset_s = math.inf  # least (local clock - robot clock) seen: no latency
         self._unchanged_pose: list[float] | None = None  # the TCP reading last seen, and ...
@@ -105,28 +117,21 @@ class UR10Arm(Arm):
 
     @property
     def is_connected(self) -> bool:
-        return self._control is not None
+        return self._session is not None
 
     def connect(self) -> None:
         if self.is_connected:
             return
-        try:
-            import rtde_control
-            import rtde_receive
-        except ImportError as exc:
-            raise RuntimeError(f"UR10Arm needs the ur-rtde package: {exc}") from None
-
         host = self.config.host
         self._link_lost = False
         try:
-            with native_output_logged(log, f"ur_rtde connecting to {host}"):
-                self._receive = rtde_receive.RTDEReceiveInterface(host)
-                self._control = rtde_control.RTDEControlInterface(host)
-        except RuntimeError as exc:
-            self._release()
+            self._session = self._open_session(host)
+        except ImportError as exc:
+            raise RuntimeError(f"UR10Arm needs the ur-rtde package: {exc}") from None
+        except RuntimeError as exc:  # ur_rtde's, or its process's death
             raise ConnectionError(f"cannot reach the UR controller at {host}: {exc}") from None
         try:
-            if not self._control.setTcp(list(self.config.tcp_offset)):
+            if not self._call("set_tcp", list(self.config.tcp_offset)):
                 raise ConnectionError(f"the UR controller at {host} refused setTcp")
             self._await_fresh_state()
         except BaseException:
@@ -134,24 +139,30 @@ class UR10Arm(Arm):
             raise
         log.info("connected to UR at %s", host)
 
+    def _call(self, method: str, *args: Any, timeout_s: float | None = None) -> Any:
+        if self._session is None:
+            raise DeviceNotConnectedError("UR10Arm is not connected; call connect() first")
+        return self._session.call(method, *args, timeout_s=timeout_s)
+
     def _await_fresh_state(self) -> None:
         """Wait until the receive stream has moved ``FRESH_STATE_PERIODS`` control periods
         past the state it held when setTcp returned, so that the first ``tcp_pose`` is of the
         TCP just set (seen against the UR twin on a loaded machine: a pose of the flange)."""
-        start_s = self._receive.getTimestamp()
+        start_s = self._call("timestamp_s")
         wanted_s = start_s + FRESH_STATE_PERIODS * self.config.servo_time_s
         deadline_s = time.monotonic() + FRESH_STATE_TIMEOUT_S
-        while self._receive.getTimestamp() < wanted_s:
+        while (robot_s := self._call("timestamp_s")) < wanted_s:
             if time.monotonic() > deadline_s:
                 raise ConnectionError(
                     f"the UR controller at {self.config.host} sent no robot state for "
                     f"{FRESH_STATE_TIMEOUT_S:g} s after setTcp")
-            self._state_lag_s()  # learns the clock offset while the stream is fresh
+            self._state_lag_s(robot_s)  # learns the clock offset while the stream is fresh
             time.sleep(self.config.servo_time_s / 4)
 
-    def _state_lag_s(self) -> float:
-        """How much later than its best the newest robot state is (0 s: as fresh as ever)."""
-        offset_s = time.monotonic() - self._receive.getTimestamp()
+    def _state_lag_s(self, robot_s: float) -> float:
+        """How much later than its best the robot state of time ``robot_s`` is (0 s: as fresh
+        as ever)."""
+        offset_s = time.monotonic() - robot_s
         self._clock_offset_s = min(self._clock_offset_s, offset_s)
         return offset_s - self._clock_offset_s
 
@@ -166,96 +177,87 @@ class UR10Arm(Arm):
         """Whether commands may still go to the controller: not once its link was lost. A
         command then enters ur_rtde's own reconnect, which retries for as long as the
         controller is gone and, racing the interface's receive thread that reconnects too,
-        has crashed ur_rtde 1.6.5 (heap corruption; docs/decisions.md)."""
+        has crashed ur_rtde 1.6.5 (docs/decisions.md)."""
         if self._link_lost:
             return False
         try:
-            return bool(self._control.isConnected())
+            return bool(self._call("is_connected"))
         except RuntimeError:
             return False
 
-    def _health_problem(self) -> str | None:
+    def _health_problem(self, state: RobotState) -> str | None:
         """What the controller's state says is wrong (None: nothing)."""
-        receive, control = self._receive, self._control
-        try:
-            if not (receive.isConnected() and control.isConnected()):
-                return LINK_LOST
-            if receive.isProtectiveStopped():
-                return "protective stop"
-            if receive.isEmergencyStopped():
-                return "emergency stop"
-            if not control.isProgramRunning():
-                return "the control script stopped (program stop)"
-            lag_s = self._state_lag_s()
-        except RuntimeError as exc:  # ur_rtde's own error on a link that just went
-            return f"{LINK_LOST} ({exc})"
+        if not state.connected:
+            return LINK_LOST
+        if state.protective_stopped:
+            return "protective stop"
+        if state.emergency_stopped:
+            return "emergency stop"
+        if not state.program_running:
+            return "the control script stopped (program stop)"
+        lag_s = self._state_lag_s(state.timestamp_s)
         if lag_s > STATE_LATENCY_LIMIT_S:
             return (f"robot state {1e3 * lag_s:.0f} ms late (limit "
                     f"{1e3 * STATE_LATENCY_LIMIT_S:.0f} ms): network latency")
         return None
 
-    def _check_health(self) -> None:
-        problem = self._health_problem()
+    def _read_state(self) -> tuple[RobotState, str | None]:
+        """The newest state and what is wrong with it; a failing read is a lost link."""
+        try:
+            state = self._call("state")
+        except RuntimeError as exc:  # ur_rtde's own error on a link that just went, or its death
+            return RobotState(False, False, False, False, math.nan, ()), f"{LINK_LOST} ({exc})"
+        return state, self._health_problem(state)
+
+    def _healthy_state(self) -> RobotState:
+        state, problem = self._read_state()
         if problem is not None:
             raise self._fault(problem)
+        return state
 
     @contextmanager
     def _commanding(self, what: str) -> Iterator[None]:
-        """ur_rtde's own errors (``RuntimeError``) while reading or commanding, as a
-        ``DeviceFault`` named by the controller's state where it shows the cause."""
+        """ur_rtde's own errors (``RuntimeError``) while commanding, as a ``DeviceFault``
+        named by the controller's state where it shows the cause."""
         try:
             yield
         except DeviceFault:
             raise
         except RuntimeError as exc:
-            cause = self._health_problem() or "ur_rtde error"
+            cause = self._read_state()[1] or "ur_rtde error"
             self._link_lost = True  # the library failed under a call: send it nothing more
             raise self._fault(f"{cause}; {what} failed: {exc}") from None
 
-    def _check_tcp_moves(self, target: list[float]) -> None:
+    def _check_tcp_moves(self, state: RobotState, target: list[float]) -> None:
         """Raise when the TCP reading has stayed bit-identical for ``FROZEN_TCP_S`` of robot
         time while every servo target sent in that time lay ``FROZEN_TCP_OFFSET_M`` or more
         from it (an arm held still may read the same pose)."""
-        pose = list(self._receive.getActualTCPPose())
-        now_s = self._receive.getTimestamp()
+        pose = list(state.tcp_pose)
         if pose != self._unchanged_pose or math.dist(target[:3], pose[:3]) < FROZEN_TCP_OFFSET_M:
-            self._unchanged_pose, self._stuck_since_s = pose, now_s
+            self._unchanged_pose, self._stuck_since_s = pose, state.timestamp_s
             return
-        stuck_s = now_s - self._stuck_since_s
+        stuck_s = state.timestamp_s - self._stuck_since_s
         if stuck_s > FROZEN_TCP_S:
             raise self._fault(f"frozen TCP reading: unchanged for {stuck_s:.2f} s while "
                               f"commanded {1e3 * math.dist(target[:3], pose[:3]):.2f} mm away")
 
-    def _require(self) -> Any:
-        if self._control is None:
-            raise DeviceNotConnectedError("UR10Arm is not connected; call connect() first")
-        return self._control
-
     def tcp_pose(self) -> NDArray:
-        self._require()
-        with self._commanding("reading the TCP pose"):
-            self._check_health()
-            return np.asarray(self._receive.getActualTCPPose(), dtype=float)
+        return np.asarray(self._healthy_state().tcp_pose, dtype=float)
 
     def servo(self, pose: NDArray) -> None:
-        control = self._require()
         target = _pose_list("pose", pose)
         c = self.config
         with self._commanding("servoL"):
-            self._check_health()
-            self._check_tcp_moves(target)
-            t_start = control.initPeriod()
-            accepted = control.servoL(
-                target, c.servo_speed_m_s, c.servo_acceleration_m_s2, c.servo_time_s,
+            self._check_tcp_moves(self._healthy_state(), target)
+            accepted = self._call(
+                "servo", target, c.servo_speed_m_s, c.servo_acceleration_m_s2, c.servo_time_s,
                 c.servo_lookahead_s, c.servo_gain,
             )  # fmt: skip
             if not accepted:
-                self._check_health()  # names the cause where the state shows one
+                self._healthy_state()  # names the cause where the state shows one
                 raise self._fault("servoL refused")
-            control.waitPeriod(t_start)
 
     def move_to(self, pose: NDArray, speed_m_s: float) -> None:
-        control = self._require()
         target = _pose_list("pose", pose)
         if not (math.isfinite(speed_m_s) and 0.0 < speed_m_s <= self.config.max_move_speed_m_s):
             raise ValueError(
@@ -263,40 +265,46 @@ class UR10Arm(Arm):
             )
         self.stop()
         with self._commanding("moveL"):
-            self._check_health()
-            if not control.moveL(target, speed_m_s, self.config.move_acceleration_m_s2):
-                self._check_health()
+            start = self._healthy_state()
+            duration_s = math.dist(start.tcp_pose[:3], target[:3]) / speed_m_s
+            if not self._call("move", target, speed_m_s, self.config.move_acceleration_m_s2,
+                              timeout_s=2.0 * duration_s + MOVE_TIMEOUT_MARGIN_S):
+                self._healthy_state()
                 raise self._fault("moveL did not complete")
 
     def stop(self) -> None:
         """servoStop; a controller that no longer answers is logged, not raised, so that a
         ``finally`` stopping the arm keeps the fault that brought it there."""
-        if self._control is None:
+        if self._session is None:
             return
         if not self._reachable():
             log.error("servoStop not sent: the UR controller at %s is unreachable",
                       self.config.host)
             return
         try:
-            if not self._control.servoStop():
+            if not self._call("servo_stop"):
                 log.warning("the UR controller refused servoStop (the script is not running)")
         except RuntimeError as exc:
             log.error("servoStop failed: %s", exc)
 
     def disconnect(self) -> None:
-        if self._control is None:
+        if self._session is None:
             return
         try:
             if self._reachable():
                 self.stop()
-                self._control.stopScript()
+                self._call("stop_script")
+        except RuntimeError as exc:
+            log.error("stopping the control script failed: %s", exc)
         finally:
             self._release()
         log.info("disconnected from UR at %s", self.config.host)
 
     def _release(self) -> None:
-        for interface in (self._control, self._receive):
-            if interface is not None:
-                interface.disconnect()
-        self._control = None
-        self._receive = None
+        session, self._session = self._session, None
+        try:  # in its child, ur_rtde's disconnect may crash or hang on a lost link: bounded
+            session.call("disconnect")
+        except RuntimeError as exc:
+            log.warning("releasing ur_rtde: %s", exc)
+        finally:
+            session.close()

@@ -5,19 +5,29 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import socket
 import time
+from functools import partial
 
 import numpy as np
 import pytest
 from contracts import ArmContract
 
-from estac.control.ur10 import UR10Arm, UR10Config
+from estac.control import ur10
+from estac.control.ur10 import UR10Config
+from estac.control.ur_rtde_session import RobotState, UrRtdeSession
 from estac.core.device import DeviceFault
+from estac.core.isolated import InProcessObject, IsolatedObject
 from estac.pipeline.devices import add_device_arguments, ur10_config_from_args
 
 TCP_OFFSET = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
 START_POSE = [0.45, -0.2, 0.3, 0.0, 3.14, 0.0]
+
+
+def UR10Arm(config: UR10Config) -> ur10.UR10Arm:
+    """The driver with its ur_rtde session in this process, where the patched SDK is."""
+    return ur10.UR10Arm(config, open_session=lambda host: InProcessObject(UrRtdeSession(host)))
 
 
 class FakeRobot:
@@ -264,6 +274,52 @@ def test_config_requires_a_host_and_valid_servo_settings():
         UR10Config(host="x", tcp_offset=(0.0, 0.0, float("nan"), 0.0, 0.0, 0.0))
 
 
+class SessionThatCrashesInServo:
+    """A healthy controller's session whose ur_rtde dies natively in servoL, as 1.6.5 did when
+    its link dropped (module-level: the child imports it by name)."""
+
+    def __init__(self, host: str) -> None:
+        self.timestamp = 0.0
+
+    def timestamp_s(self) -> float:
+        self.timestamp += 0.008
+        return self.timestamp
+
+    def set_tcp(self, offset) -> bool:
+        return True
+
+    def is_connected(self) -> bool:
+        return True
+
+    def state(self) -> RobotState:
+        return RobotState(True, False, False, True, self.timestamp_s(), tuple(START_POSE))
+
+    def servo(self, *args) -> bool:
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    def servo_stop(self) -> bool:
+        return True
+
+    def stop_script(self) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        pass
+
+
+def test_ur_rtde_crashing_in_its_process_is_a_lost_link_not_our_end(caplog):
+    arm = ur10.UR10Arm(UR10Config(host="ur10.test"), open_session=partial(
+        IsolatedObject, SessionThatCrashesInServo, what="ur_rtde (ur10.test)",
+        start_timeout_s=30.0, call_timeout_s=2.0))
+    with arm:
+        with pytest.raises(DeviceFault, match=r"^UR controller at ur10.test: connection lost \("
+                           r"ur_rtde \(ur10.test\) crashed during servo: killed by SIGSEGV\)"):
+            arm.servo(np.array(START_POSE))
+        arm.stop()  # nothing can be sent: logged, not raised
+    assert not arm.is_connected
+    assert "servoStop not sent" in caplog.text
+
+
 def _port_in_use(port: int) -> bool:
     with socket.socket() as probe:
         return probe.connect_ex(("127.0.0.1", port)) == 0
@@ -271,7 +327,7 @@ def _port_in_use(port: int) -> bool:
 
 @pytest.mark.skipif(_port_in_use(30004), reason="something listens on the RTDE port here")
 def test_unreachable_host_is_one_clear_connection_error():
-    arm = UR10Arm(UR10Config(host="127.0.0.1"))
+    arm = ur10.UR10Arm(UR10Config(host="127.0.0.1"))  # ur_rtde for real, in its child process
     start = time.perf_counter()
     with pytest.raises(ConnectionError, match=r"cannot reach the UR controller at 127\.0\.0\.1"):
         arm.connect()

@@ -36,10 +36,6 @@ TWIN_STOP_S = 15.0
 FAULT_AT_S = 1.0  # after the first servoL
 FAULT_RUN_S = 120.0  # the pipeline's bound in a fault scenario (approach ~13 s real time)
 INSERT_RUN_S = 400.0  # L4 goes in after ~125 s of real time; a loaded machine runs slower
-# ur_rtde 1.6.5 crashing in native code (SIGSEGV, or SIGABRT from glibc's heap checks) when
-# the link drops: its command path's reconnect races its receive thread's (docs/decisions.md).
-# An upstream defect that UR10Arm narrows but cannot close; such a run is marked, not passed.
-NATIVE_CRASHES = (-signal.SIGSEGV, -signal.SIGABRT)
 VANISHED_STOP_S = 20.0  # from the controller's death to the pipeline's exit
 MOTION = ("servoL", "moveL")
 _ENV = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
@@ -71,11 +67,6 @@ def _read_ready_line(twin: subprocess.Popen[str]) -> dict[str, Any]:
         twin.kill()
         raise AssertionError(f"estac-twin printed no ready line: {twin.communicate()[1][-2000:]}")
     return json.loads(line)
-
-
-def _xfail_if_ur_rtde_crashed(returncode: int | None, stderr: str) -> None:
-    if returncode in NATIVE_CRASHES and "reconnecting" in stderr:
-        pytest.xfail("ur_rtde 1.6.5 crashed in its concurrent reconnect")
 
 
 def _verdict_line(stderr: str) -> str:
@@ -182,9 +173,10 @@ def test_each_fault_stops_the_arm_names_itself_and_finalises_the_recording(
         assert stop_s - last_motion_s <= allowance_s
         assert [t for t in moved_after if t > stop_s] == []
     else:
-        assert [t for t in moved_after if t > fault_s + allowance_s] == []
+        late = [t for t in moved_after if t > fault_s + allowance_s]
+        assert late == [], (f"motion {[round(t - fault_s, 3) for t in late]} s after the fault; "
+                            f"{run.pipeline.stderr[-2000:]}")
 
-    _xfail_if_ur_rtde_crashed(run.pipeline.returncode, run.pipeline.stderr)
     assert run.pipeline.returncode == 2, run.pipeline.stderr[-3000:]
     assert "Traceback" not in run.pipeline.stderr
     last_line = _verdict_line(run.pipeline.stderr)
@@ -226,7 +218,6 @@ def test_a_controller_that_vanishes_mid_insertion_ends_the_run_at_once() -> None
         twin.kill()
         returncode = pipeline.wait(VANISHED_STOP_S)
         reader.join(TWIN_STOP_S)
-        _xfail_if_ur_rtde_crashed(returncode, "".join(lines))
         assert returncode == 2, "".join(lines)[-3000:]
     finally:
         _stop(twin)
