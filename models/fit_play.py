@@ -105,6 +105,13 @@ def lateral_play_m(
     return play
 
 
+def check_closed(held: trimesh.Trimesh, target: trimesh.Trimesh) -> None:
+    """Refuse meshes a signed distance cannot be taken of (``ValueError`` naming the part)."""
+    for name, mesh in (("held", held), ("target", target)):
+        if not mesh.is_watertight:
+            raise ValueError(f"the {name} mesh is not closed: its play cannot be measured")
+
+
 def mesh_penetration_of(
     held: trimesh.Trimesh, target: trimesh.Trimesh, samples: int = 20000, seed: int = 0
 ) -> Penetration:
@@ -112,9 +119,7 @@ def mesh_penetration_of(
     vertices) of each part against the other's signed distance."""
     import open3d as o3d
 
-    for name, mesh in (("held", held), ("target", target)):
-        if not mesh.is_watertight:
-            raise ValueError(f"the {name} mesh is not closed: its play cannot be measured")
+    check_closed(held, target)
 
     def scene(mesh: trimesh.Trimesh):
         s = o3d.t.geometry.RaycastingScene()

@@ -8,6 +8,8 @@ Examples::
     estac-assets fetch --ids 00015 00346 --mirror file:///data/automate --dest /tmp/automate
     estac-assets play 00015              # the fit's lateral play: meshes vs collision pieces
                                          # (progress on stderr, -q: none)
+    estac-assets play --all --out play.csv   # every assembly present: play kept, pieces,
+                                             # physics speed (resumes from play.csv)
     estac-assets scene 00015 --mjcf /tmp/00015/scene.xml   # python -m mujoco.viewer --mjcf ...
 
 The mesh files themselves are handled by ``estac.models.assets``.
@@ -22,7 +24,8 @@ from pathlib import Path
 
 from estac.models import catalogue
 from estac.models.assets import MANIFEST_PATH, fetch, load_manifest, user_cache_dir, write_manifest
-from estac.pipeline.cli import add_common_arguments, run_tool
+from estac.pipeline.cli import add_common_arguments, check_output_path, run_tool
+from estac.pipeline.play_survey import SURVEY_SIM_SECONDS
 from estac.pipeline.progress import ProgressBar, add_quiet_argument
 
 
@@ -38,6 +41,8 @@ def _body(args: argparse.Namespace) -> int:
         dest = Path(args.dest) if args.dest else user_cache_dir() / "automate"
         written = fetch(dest, mirror=args.mirror, ids=args.ids, manifest_path=args.manifest)
         print(f"{len(written)} file(s) fetched into {dest}")
+    elif args.command == "play" and args.all:
+        return print_play_survey(args)
     elif args.command == "play":
         print_fit_play(args)
     elif args.command == "scene":
@@ -78,6 +83,23 @@ def print_fit_play(args: argparse.Namespace) -> None:
     )
 
 
+def print_play_survey(args: argparse.Namespace) -> int:
+    """``estac-assets play --all``: ``estac.pipeline.play_survey``'s table; exit 1 when CoACD
+    crashed on an assembly."""
+    from estac.pipeline.play_survey import markdown_table, run_survey, summary
+
+    if args.object is not None or args.object_file is not None:
+        raise ValueError("play --all measures every assembly: give no object id or --object-file")
+    if not (args.sim_seconds > 0 and args.samples > 0):
+        raise ValueError("--sim-seconds and --samples must be > 0")
+    check_output_path("--out", args.out, ".csv")
+    rows = run_survey(catalogue.find_assets_dir(args.assets), args.out, args.ids, args.samples,
+                      args.sim_seconds, args.quiet)
+    print(markdown_table(rows))
+    print(summary(rows))
+    return 1 if any(r.status == "crashed" for r in rows) else 0
+
+
 def write_scene(args: argparse.Namespace) -> None:
     """``estac-assets scene``: the twin's MuJoCo scene as one MJCF file, meshes inline."""
     from estac.models.world import SimWorld
@@ -113,6 +135,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("object", nargs="?", help="object id (or --object-file)")
     p.add_argument("--object-file", type=Path, help="a user object (YAML)")
     p.add_argument("--samples", type=int, default=20000, help="surface samples per mesh")
+    p.add_argument("--all", action="store_true",
+                   help="survey every AutoMate assembly present (or --ids) into --out")
+    p.add_argument("--out", type=Path, default=Path("play-survey.csv"),
+                   help="--all: the survey's CSV, resumed if it exists (default play-survey.csv)")
+    p.add_argument("--ids", nargs="+", help="--all: only these assembly ids")
+    p.add_argument("--sim-seconds", type=float, default=SURVEY_SIM_SECONDS,
+                   help="--all: simulated seconds of wiggling timed per assembly")
     add_quiet_argument(p)
     s = sub.add_parser("scene", help="write the twin's MuJoCo scene (MJCF) for mujoco.viewer")
     s.add_argument("object", nargs="?", help="object id (or --object-file)")
