@@ -3,9 +3,11 @@
 MuJoCo collides each mesh geom as its convex hull, so a socket needs a convex decomposition.
 Parametric objects and locks carry their pieces by construction. AutoMate and user meshes are
 decomposed by CoACD, plugs too (none is convex; docs/simulation.md: threshold 0.02, preprocessing
-off, which keeps the ~0.5 mm radial clearances; 24-35 s per assembly), cached on disk in the
-user cache dir keyed by mesh hash and CoACD parameters; the chamfer is then cut into the pieces
-(models.chamfer) and that result cached as well, keyed by the chamfer too.
+off; 24-35 s per assembly), cached on disk in the user cache dir keyed by mesh hash and CoACD
+parameters. The pieces of the part with the opening are then split back to its wall where they
+bridge it (``estac.models.fitted_pieces``: CoACD alone kept 2-88% of the paper's five fits'
+play), and the chamfer is cut into the pieces (models.chamfer); that result is cached as well,
+keyed by the fitting and the chamfer too.
 
 ``check_clearance`` judges pieces with numpy alone: the assembled held part must not penetrate
 the target, nor a lock's pins lifted as its bitting holds them, beyond a tolerance; the held
@@ -28,11 +30,12 @@ from scipy.spatial import ConvexHull
 from estac.core.isolated import call_isolated
 from estac.models.assets import user_cache_dir
 from estac.models.catalogue import InsertionObject
+from estac.models.fitted_pieces import FitConfig, fit_pieces
 
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "5"  # bump when the chamfer or repair code changes its output
+GEOMETRY_VERSION = "6"  # bump when the fitting, chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -62,8 +65,10 @@ def collision_geometry(
     *,
     params: CoacdParams | None = None,
     cache_dir: Path | None = None,
+    fitted: bool = True,
 ) -> CollisionGeometry:
-    """The object's convex pieces: its construction, or CoACD + chamfer (cached)."""
+    """The object's convex pieces: its construction, or CoACD, fitted to the opening (unless
+    ``fitted`` is False: the baseline ``estac-bench sim`` compares with), chamfered (cached)."""
     if obj.held_pieces and obj.target_pieces:
         return CollisionGeometry(list(obj.held_pieces), list(obj.target_pieces), "construction")
     params = params or CoacdParams()
@@ -73,6 +78,7 @@ def collision_geometry(
         mesh_hash(obj.held_mesh),
         mesh_hash(obj.target_mesh),
         asdict(params),
+        asdict(FitConfig()) if fitted else "unfitted",
         obj.chamfer_mm,
     )
     hit = (cache / f"{key}.npz").is_file()
@@ -82,6 +88,8 @@ def collision_geometry(
 
         held = decompose(obj.held_mesh, params, cache, f"{obj.object_id}'s held part")
         target = decompose(obj.target_mesh, params, cache, f"{obj.object_id}'s target")
+        if fitted:
+            held, target = _fitted_to_the_opening(obj, held, target)
         target = trim_overlaps(held, target, obj.target_mesh)
         held = trim_overlaps(target, held, obj.held_mesh)  # a bore's hulls around a post
         if obj.chamfer_mm > 0:
@@ -92,12 +100,30 @@ def collision_geometry(
 
     pieces = _cached(cache / f"{key}.npz", compute)
     split = next(i for i, p in enumerate(pieces) if len(p.faces) == 0)
-    source = f"coacd threshold={params.threshold} chamfer_mm={obj.chamfer_mm} "
+    source = (f"coacd threshold={params.threshold} {'fitted' if fitted else 'unfitted'} "
+              f"chamfer_mm={obj.chamfer_mm} ")
     source += "(cached)" if hit else "(computed)"
     return CollisionGeometry(pieces[:split], pieces[split + 1 :], source)
 
 
 _SEPARATOR = trimesh.Trimesh()  # marks the held/target boundary in one cache file
+
+
+def _fitted_to_the_opening(
+    obj: InsertionObject, held: list[trimesh.Trimesh], target: list[trimesh.Trimesh]
+) -> tuple[list[trimesh.Trimesh], list[trimesh.Trimesh]]:
+    """The pieces with those of the part that has the opening (the socket; the held part of
+    an inverse assembly) split back to its wall near the other part. The part inserted is
+    left as CoACD made it: its hulls cover convex shafts, and splitting them too (a first
+    version) took 00346's plug from 37 to 154 pieces for no play (docs/simulation.md).
+    Meshes that are not closed keep CoACD's pieces: no signed distance can be taken of them."""
+    if not (obj.held_mesh.is_watertight and obj.target_mesh.is_watertight):
+        log.warning("%s: a mesh is not closed; its CoACD pieces are not fitted to the opening",
+                    obj.object_id)
+        return held, target
+    if obj.inverse:
+        return fit_pieces(held, obj.held_mesh, obj.target_mesh, obj.T_target_opening), target
+    return held, fit_pieces(target, obj.target_mesh, obj.held_mesh, obj.T_target_opening)
 
 
 def decompose(

@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 
 from estac.core.recording import read_recording
-from estac.models.catalogue import find_assets_dir
+from estac.models.catalogue import find_assets_dir, get_object
+from estac.models.collision import collision_geometry
 from estac.pipeline.twin import Fault
 
 pytest.importorskip("pyrealsense2", reason="the twin's camera is a librealsense recording")
@@ -118,6 +119,8 @@ def run_scenario(tmp_path: Path, host: str, faults: list[str], run_s: float,
 def test_the_pipeline_inserts_through_the_twins_and_the_twin_agrees(tmp_path, object_id) -> None:
     if object_id != "L4" and find_assets_dir() is None:
         pytest.skip("00340 needs the AutoMate meshes")
+    # a first decomposition and fitting (about a minute for 00340) is not the twin's start
+    collision_geometry(get_object(object_id))
     host = f"127.0.0.{61 + (object_id != 'L4')}"
     run = run_scenario(tmp_path, host, [], INSERT_RUN_S, "--json", "--max-time-s", "300",
                        object_id=object_id)

@@ -20,6 +20,9 @@ in the insertion loop.
   baseline: what the physics alone allows), its runs alternating with the tactile ones.
 - ``gel_read_ms_median_*`` (physics up to the next frame + rendering it) and
   ``track_ms_median_*`` split the cost of one frame.
+- ``*_automate_coacd_pieces``: the AutoMate object's two factors on CoACD's pieces alone, not
+  fitted to the opening (the baseline of the fitted pieces; ``pieces_automate`` and
+  ``pieces_automate_coacd`` count them).
 - ``rgbd_ms_median``: one 848x480 RGB-D frame of ``SimRgbdCamera`` (target: <= 50 ms).
 
 One core: OpenCV is limited to one thread; MuJoCo steps single-threaded.
@@ -37,6 +40,7 @@ from numpy.typing import NDArray
 
 from estac.core.frames import euler_to_matrix, matrix_to_ur_pose
 from estac.models.catalogue import InsertionObject, get_object
+from estac.models.collision import CollisionGeometry, collision_geometry
 from estac.models.sim_arm import SimArm
 from estac.models.sim_camera import SimRgbdCamera
 from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig
@@ -165,16 +169,20 @@ def time_rgbd(world: SimWorld, n_frames: int) -> float:
     return float(np.median(times_ms))
 
 
-def median_runs(obj: InsertionObject, sim_seconds: float, repeats: int) -> tuple[dict, dict]:
+def median_runs(obj: InsertionObject, sim_seconds: float, repeats: int,
+                pieces: CollisionGeometry | None = None) -> tuple[dict, dict]:
     """``time_wiggling`` ``repeats`` times with and without tactile frames, each from a fresh
-    world: the figures of the run with the median realtime factor, for each.
+    world (colliding ``pieces``, default the object's own): the figures of the run with the
+    median realtime factor, for each.
 
     The two kinds alternate, so both medians sample the same stretch of this machine's
     wandering speed and their ratio says what the tactile frames cost."""
     with_tactile, physics_only = [], []
     for _ in range(repeats):
-        with_tactile.append(time_wiggling(SimWorld(obj), sim_seconds, tactile=True))
-        physics_only.append(time_wiggling(SimWorld(obj), sim_seconds, tactile=False))
+        with_tactile.append(time_wiggling(SimWorld(obj, pieces=pieces), sim_seconds,
+                                          tactile=True))
+        physics_only.append(time_wiggling(SimWorld(obj, pieces=pieces), sim_seconds,
+                                          tactile=False))
     return _median(with_tactile), _median(physics_only)
 
 
@@ -199,6 +207,15 @@ def run(args: argparse.Namespace) -> dict:
         figures[f"max_strain_px_{key}"] = tactile["max_strain_px"]
         figures[f"max_penetration_mm_{key}"] = tactile["max_penetration_mm"]
         figures[f"object_{key}"] = f"{object_id} ({obj.geometry_source})"
+        if not (obj.held_pieces and obj.target_pieces):  # decomposed: CoACD's own pieces too
+            baseline = collision_geometry(obj, fitted=False)
+            tactile, physics = median_runs(obj, args.sim_seconds, args.repeats, baseline)
+            figures[f"realtime_factor_{key}_coacd_pieces"] = tactile["realtime_factor"]
+            figures[f"physics_only_realtime_factor_{key}_coacd_pieces"] = physics[
+                "realtime_factor"]
+            fitted = collision_geometry(obj)
+            figures[f"pieces_{key}"] = len(fitted.held) + len(fitted.target)
+            figures[f"pieces_{key}_coacd"] = len(baseline.held) + len(baseline.target)
     figures["repeats"] = args.repeats
     figures["rgbd_ms_median"] = time_rgbd(SimWorld(get_object(args.lock)), args.rgbd_frames)
     figures["target_realtime_factor"] = TARGET_REALTIME_FACTOR
