@@ -3,12 +3,14 @@
 A convex decomposition (CoACD) covers each part with hulls, and a hull spanning a concave
 stretch of a hole's wall stands out of the real surface into the clearance (00320's socket by
 up to 0.4 mm of its 0.41 mm play). ``fit_pieces`` splits such pieces until none stands out by
-more than ``tolerance_m`` where the other part can reach (within ``reach_m`` of it, assembled):
+more than its allowance (``FitConfig``: 30 um, or a tenth of the gap to the other part) where
+the other part can reach (within ``reach_m`` of it, assembled):
 
 - each split cuts a piece in two by a plane through the opening's axis (halving its angular
   extent, so a round wall is followed by chords) or across the axis (halving its extent along
-  it, for a step in depth), whichever leaves the halves' hulls the smaller volume: they hold
-  the same material, so the smaller bridges less of the space beside it;
+  it, for a step in depth), whichever leaves the halves' hulls the smaller volume (the one
+  across by ``AXIAL_CUT_GAIN`` at least): they hold the same material, so the smaller
+  bridges less of the space beside it;
 - each half is the hull of the part's material inside that half of the piece (the solid
   clipped to it: the mesh's vertices and edge crossings, the half's edges piercing the mesh,
   its corners inside the solid), not the half of the hull, so that it stops at the wall;
@@ -38,6 +40,8 @@ AXIAL_CUT_GAIN = 0.01
 
 @dataclass(frozen=True)
 class FitConfig:
+    """How closely the pieces follow the part (values and reasons: docs/simulation.md)."""
+
     tolerance_m: float = 3e-5  # how far a piece may stand out of the real surface anywhere
     gap_fraction: float = 0.1  # ... or this share of its gap to the other part, assembled
     reach_m: float = 1.5e-3  # where the other part can reach: the play and a margin
