@@ -35,7 +35,7 @@ class PlayRow:
     object_id: str
     status: str  # "measured", "refused" (the catalogue or the play measure turned it down) or
     # "crashed" (native code died: CoACD)
-    reason: str
+    reason: str  # why it was refused or crashed; for a measured one, what was not measured
     pieces_held: int
     pieces_target: int
     mesh_play_min_mm: float  # the least play on the meshes, any lift and direction
@@ -85,8 +85,12 @@ def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: floa
         return row("refused", str(exc))
     except ChildProcessCrashed as exc:
         return row("crashed", str(exc))
-    speed = time_wiggling(SimWorld(obj), sim_seconds, tactile=False)["realtime_factor"]
-    return row("measured", pieces=(len(geometry.held), len(geometry.target)), figures=(
+    try:  # the bench's set-up needs a rim 1.5 mm off the axis, which not every part has
+        speed, note = time_wiggling(SimWorld(obj), sim_seconds, tactile=False)[
+            "realtime_factor"], ""
+    except ValueError as exc:
+        speed, note = math.nan, f"speed not measured: {exc}"
+    return row("measured", note, pieces=(len(geometry.held), len(geometry.target)), figures=(
         1e3 * float(np.nanmin(play.mesh_m)), 1e3 * float(np.nanmin(play.pieces_m)),
         kept_min(play), speed))
 

@@ -93,6 +93,22 @@ def test_the_survey_measures_refuses_and_resumes(tmp_path, capsys, monkeypatch) 
     assert capsys.readouterr().out == first
 
 
+def test_a_part_the_speed_bench_cannot_set_up_is_still_measured(tmp_path, monkeypatch) -> None:
+    """00032: the bench found no rim 1.5 mm off the axis; its play is measured all the same."""
+    from estac.pipeline.benchmarks import sim
+
+    def no_rim(*_args: object, **_kwargs: object) -> dict:
+        raise ValueError("90001: no contact 1.5 mm off the axis")
+
+    _write_assembly(tmp_path / "meshes", "90001")
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(sim, "time_wiggling", no_rim)
+    row = play_survey.survey_row("90001", tmp_path / "meshes", 2000, 0.2)
+    assert row.status == "measured" and math.isfinite(row.kept_min)
+    assert math.isnan(row.physics_realtime_factor)
+    assert row.reason == "speed not measured: 90001: no contact 1.5 mm off the axis"
+
+
 def test_bad_survey_input_is_one_line(tmp_path, capsys) -> None:
     _write_assembly(tmp_path, "90001")
     base = ["--assets", str(tmp_path), "play", "--all"]
