@@ -67,7 +67,7 @@ def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: floa
     from estac.models.collision import collision_geometry
     from estac.models.fit_play import check_closed, measure_fit_play
     from estac.models.world import SimWorld
-    from estac.pipeline.benchmarks.sim import time_wiggling
+    from estac.pipeline.benchmarks.sim import NoRimContact, time_wiggling
 
     start_s = time.perf_counter()
 
@@ -88,7 +88,7 @@ def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: floa
     try:  # the bench's set-up needs a rim 1.5 mm off the axis, which not every part has
         speed, note = time_wiggling(SimWorld(obj), sim_seconds, tactile=False)[
             "realtime_factor"], ""
-    except ValueError as exc:
+    except NoRimContact as exc:
         speed, note = math.nan, f"speed not measured: {exc}"
     return row("measured", note, pieces=(len(geometry.held), len(geometry.target)), figures=(
         1e3 * float(np.nanmin(play.mesh_m)), 1e3 * float(np.nanmin(play.pieces_m)),

@@ -98,7 +98,7 @@ def test_a_part_the_speed_bench_cannot_set_up_is_still_measured(tmp_path, monkey
     from estac.pipeline.benchmarks import sim
 
     def no_rim(*_args: object, **_kwargs: object) -> dict:
-        raise ValueError("90001: no contact 1.5 mm off the axis")
+        raise sim.NoRimContact("90001: no contact 1.5 mm off the axis")
 
     _write_assembly(tmp_path / "meshes", "90001")
     monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))

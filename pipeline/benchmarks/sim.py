@@ -81,6 +81,10 @@ def wiggle_pose(T_world_opening: NDArray, depth_m: float, t_s: float) -> NDArray
     return matrix_to_ur_pose(T_world_opening @ T_opening_tcp)
 
 
+class NoRimContact(RuntimeError):
+    """The set-up found nothing to press on 1.5 mm off the axis (a part whose mouth is wider)."""
+
+
 def press_on_rim(world: SimWorld, arm: SimArm) -> float:
     """Set-up (judged by ground truth, no controller): lower the tool off the axis until the
     contact force reaches ``PRESS_FORCE_N``; returns that depth past the mouth."""
@@ -92,7 +96,7 @@ def press_on_rim(world: SimWorld, arm: SimArm) -> float:
         arm.servo(wiggle_pose(world.T_world_opening, depth_m, 0.0))
         world.advance(0.02)
     if world.ground_truth().contact_force_n == 0.0:
-        raise RuntimeError(f"{world.obj.object_id}: no contact 1.5 mm off the axis")
+        raise NoRimContact(f"{world.obj.object_id}: no contact 1.5 mm off the axis")
     return depth_m
 
 
