@@ -10,8 +10,9 @@ The meshes give no opening frame, depth or grasp, so they are measured from the 
 For the paper's five ids this gives depths 1.2-1.9 mm below AutoMate's disassembly distances,
 which are measured to where the plug is clear with a margin. Where the two disagree by more
 than ``DEPTH_DISAGREEMENT_M`` (11 of the 100 released ids: parts whose first contact is not
-near the axis), the published distance less ``DISASSEMBLY_MARGIN_M`` is used. Released meshes
-that are not closed (15 of 100) are accepted with a warning; user meshes must be closed.
+near the axis), the published distance less ``DISASSEMBLY_MARGIN_M`` is used. Meshes must be
+closed: 14 AutoMate meshes are not as processed, 4 of them close by standard repairs and 6 as
+released (``load_mesh_m``); the assemblies of the other 8 are refused with the reason.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ def load_assembly(root: Path, object_id: str, *, chamfer_mm: float = 0.0) -> Ins
     """AutoMate assembly ``object_id`` from ``root``; the measured depth is checked against
     AutoMate's disassembly distance (``disassembly_dist.json``) when present."""
     folder = Path(root) / object_id
-    held = load_mesh_m(folder / AUTOMATE_PLUG, "AutoMate plug", require_closed=False)
-    target = load_mesh_m(folder / AUTOMATE_SOCKET, "AutoMate socket", require_closed=False)
+    held = load_mesh_m(folder / AUTOMATE_PLUG, "AutoMate plug")
+    target = load_mesh_m(folder / AUTOMATE_SOCKET, "AutoMate socket")
     return object_from_meshes(
         object_id=object_id,
         name=f"AutoMate {object_id}",

@@ -411,25 +411,36 @@ def _check_admits(obj: InsertionObject, path: Path) -> None:
 MAX_EXTENT_M = 1.0  # a part larger than this is taken to be in millimetres
 
 
-def load_mesh_m(path: Path, what: str, *, require_closed: bool = True) -> trimesh.Trimesh:
+def load_mesh_m(path: Path, what: str) -> trimesh.Trimesh:
     """A closed triangle mesh in metres, or a ValueError that names the problem.
 
-    ``require_closed`` False (released data sets): an open mesh is only logged; the convex
-    decomposition still works, the measured axis and depth may be less reliable.
-    """
-    try:
-        mesh = trimesh.load(path, force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many types for unreadable files
-        raise ValueError(f"{what} {path}: cannot read mesh: {exc}") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{what} {path}: no triangles in the file")
-    if not mesh.is_watertight:
-        if require_closed:
-            raise ValueError(f"{what} {path}: mesh is not watertight (closed), cannot collide it")
-        log.warning("%s %s: mesh is not watertight (closed)", what, path)
+    trimesh's processing merges duplicate vertices, which closes a mesh's seams but can pinch
+    walls that touch into edges of more than two faces (6 AutoMate meshes); such a mesh is
+    taken as released, and a mesh open either way gets ``close_mesh``'s standard repairs."""
+    from estac.models.mesh_repair import close_mesh, is_closed
+
+    mesh = _read_mesh(path, what, process=True)
+    if not is_closed(mesh):
+        try:
+            mesh, repairs = close_mesh(_read_mesh(path, what, process=False))
+        except ValueError as exc:
+            raise ValueError(f"{what} {path}: mesh is not watertight (closed); standard repairs: "
+                             f"{exc}") from exc
+        if repairs:
+            log.info("%s %s: closed by standard repairs: %s", what, path, repairs)
     if float(np.max(mesh.extents)) > MAX_EXTENT_M:
         raise ValueError(
             f"{what} {path}: extent {np.max(mesh.extents):.1f} > {MAX_EXTENT_M} m, "
             "the mesh appears to be in millimetres (scale it by 0.001)"
         )
+    return mesh
+
+
+def _read_mesh(path: Path, what: str, *, process: bool) -> trimesh.Trimesh:
+    try:
+        mesh = trimesh.load(path, force="mesh", process=process)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise ValueError(f"{what} {path}: cannot read mesh: {exc}") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{what} {path}: no triangles in the file")
     return mesh

@@ -35,7 +35,7 @@ from estac.models.fitted_pieces import FitConfig, fit_pieces
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "6"  # bump when the fitting, chamfer or repair code changes its output
+GEOMETRY_VERSION = "7"  # bump when the fitting, chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -112,18 +112,13 @@ _SEPARATOR = trimesh.Trimesh()  # marks the held/target boundary in one cache fi
 def _fitted_to_the_opening(
     obj: InsertionObject, held: list[trimesh.Trimesh], target: list[trimesh.Trimesh]
 ) -> tuple[list[trimesh.Trimesh], list[trimesh.Trimesh]]:
-    """The pieces with those of the part that has the opening (the socket; the held part of
-    an inverse assembly) split back to its wall near the other part. The part inserted is
-    left as CoACD made it: its hulls cover convex shafts, and splitting them too (a first
-    version) took 00346's plug from 37 to 154 pieces for no play (docs/simulation.md).
-    Meshes that are not closed keep CoACD's pieces: no signed distance can be taken of them."""
-    if not (obj.held_mesh.is_watertight and obj.target_mesh.is_watertight):
-        log.warning("%s: a mesh is not closed; its CoACD pieces are not fitted to the opening",
-                    obj.object_id)
-        return held, target
-    if obj.inverse:
-        return fit_pieces(held, obj.held_mesh, obj.target_mesh, obj.T_target_opening), target
-    return held, fit_pieces(target, obj.target_mesh, obj.held_mesh, obj.T_target_opening)
+    """Both parts' pieces split back to their walls near the other part. Each part may stand
+    out by a tenth of the gap, so together they keep at least 80% of it. The inserted part's
+    hulls mostly cover convex shafts and are left whole (00021's plug is the exception: one
+    hull bulged 0.21 mm and took a third of the play). The catalogue's meshes are closed
+    (``load_mesh_m``), as the signed distance needs."""
+    return (fit_pieces(held, obj.held_mesh, obj.target_mesh, obj.T_target_opening),
+            fit_pieces(target, obj.target_mesh, obj.held_mesh, obj.T_target_opening))
 
 
 def decompose(

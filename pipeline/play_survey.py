@@ -65,7 +65,7 @@ def kept_min(play: FitPlay) -> float:
 def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: float) -> PlayRow:
     """Measure one assembly (the catalogue's refusals and CoACD's crashes become rows)."""
     from estac.models.collision import collision_geometry
-    from estac.models.fit_play import check_closed, measure_fit_play
+    from estac.models.fit_play import measure_fit_play
     from estac.models.world import SimWorld
     from estac.pipeline.benchmarks.sim import NoRimContact, time_wiggling
 
@@ -78,7 +78,6 @@ def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: floa
 
     try:
         obj = catalogue.get_object(object_id, assets_dir=assets_dir)
-        check_closed(obj.held_mesh, obj.target_mesh)  # before a decomposition of it
         geometry = collision_geometry(obj)
         play = measure_fit_play(obj, geometry, samples=samples)
     except ValueError as exc:

@@ -251,9 +251,16 @@ def test_chamfer_is_built_into_stand_in_edges(no_meshes):
 
 
 @needs_meshes
-def test_released_open_mesh_loads_with_a_warning(caplog):
-    obj = get_object("00074", assets_dir=SHARED)  # its plug is not closed as released
-    assert obj.depth_m > 0 and "not watertight" in caplog.text
+def test_released_meshes_are_closed_as_released_repaired_or_refused():
+    with pytest.raises(ValueError, match=r"00074/asset_plug.obj: mesh is not watertight "
+                       r"\(closed\); standard repairs: still open after welding: 0 edges of "
+                       "one face, 22 edges shared by more than two faces"):
+        get_object("00074", assets_dir=SHARED)
+    # 00141's socket closes by welding; 00444's parts are closed as released, and trimesh's
+    # merging of duplicate vertices would pinch them
+    for object_id in ("00141", "00444"):
+        obj = get_object(object_id, assets_dir=SHARED)
+        assert obj.held_mesh.is_watertight and obj.target_mesh.is_watertight
 
 
 @needs_meshes

@@ -68,7 +68,7 @@ def test_user_object_file_loads(tmp_path):
 def test_user_object_file_errors_name_the_problem(tmp_path, change, message):
     spec = write_peg_in_tube(tmp_path)
     (tmp_path / "garbage.obj").write_text("this is not a mesh\n")
-    box = trimesh.creation.box((0.01, 0.01, 0.01))
+    box = trimesh.creation.box((0.01, 0.01, 0.01))  # less a face: too wide a hole to repair
     trimesh.Trimesh(box.vertices, box.faces[:-1]).export(tmp_path / "open.obj")
     solid = trimesh.creation.cylinder(radius=0.01, height=0.02)  # the tube without its bore
     solid.apply_translation([0.0, 0.0, 0.01])

@@ -82,7 +82,7 @@ def test_the_survey_measures_refuses_and_resumes(tmp_path, capsys, monkeypatch) 
     assert measured.pieces_target >= 4  # a hole needs pieces around it
     assert 0.3 < measured.mesh_play_min_mm < 0.7  # 0.5 mm a side, the slide's resolution
     assert 0.0 <= measured.kept_min <= 1.05 and measured.physics_realtime_factor > 0
-    assert refused.status == "refused" and "not closed" in refused.reason
+    assert refused.status == "refused" and "not watertight (closed)" in refused.reason
     assert "assemblies keep at least 80% of their play (1 refused, 0 crashed)" in first
 
     def measured_again(*_args: object) -> PlayRow:
