@@ -3,6 +3,8 @@
 - ``esc``: the paper's extremum seeking controller (``estac.control.insertion``);
 - ``esc-search``: the same ESC with the spiral search on a stall (``estac.control.search``),
   beyond the paper;
+- ``esc-adaptive``: esc-search with the feed while nothing is felt and the back-off when
+  wedged (``estac.control.adaptive``), beyond the paper;
 - ``cma``: the paper's CMA-ES baseline (``estac.control.cma_baseline``).
 
 Each entry runs one insertion on an arm and a tactile sensor from the start pose of
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 
 from numpy.typing import NDArray
 
+from estac.control.adaptive import AdaptiveConfig
 from estac.control.arm import Arm
 from estac.control.cma_baseline import CmaConfig, run_cma_baseline
 from estac.control.insertion import InsertionConfig, IterationSample, run_insertion
@@ -63,6 +66,15 @@ def run_esc_search(
 ) -> ControllerRun:
     searching = dataclasses.replace(config, search=SearchConfig())
     return run_esc(arm, tactile, searching, task_frame, callback)
+
+
+@CONTROLLERS.register("esc-adaptive")
+def run_esc_adaptive(
+    arm: Arm, tactile: TactileSensor, config: InsertionConfig, task_frame: TaskFrame,
+    callback: SampleCallback,
+) -> ControllerRun:
+    adaptive = dataclasses.replace(config, search=SearchConfig(), adaptive=AdaptiveConfig())
+    return run_esc(arm, tactile, adaptive, task_frame, callback)
 
 
 @CONTROLLERS.register("cma")

@@ -130,6 +130,14 @@ class ExtremumSeekingController:
         beyond it and taking as long to come back."""
         np.clip(self._theta_hat, lower, upper, out=self._theta_hat)
 
+    def shift(self, delta: NDArray) -> None:
+        """Move theta_hat by ``delta`` (6,), outside the gradient step (esc-adaptive's feed
+        and back-off, ``estac.control.adaptive``); the filters are left as they are."""
+        delta = np.asarray(delta, dtype=float)
+        if delta.shape != (N_AXES,) or not np.all(np.isfinite(delta)):
+            raise ValueError(f"delta must be a finite ({N_AXES},) array")
+        self._theta_hat += delta
+
     def update(self, t_s: float, objective: float) -> NDArray:
         """Feed the objective measured after the command for ``t_s``; returns theta_hat.
 

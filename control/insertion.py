@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from estac.control.adaptive import AdaptiveConfig, ContactAdaptation
 from estac.control.arm import Arm
 from estac.control.esc import EscConfig, ExtremumSeekingController
 from estac.control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
@@ -60,6 +61,7 @@ class InsertionConfig:
     strain_deadband_px: float = PAPER_STRAIN_LIMITS.deadband_px  # strain below this reads as 0
     back_off_m: float = 0.003  # retreat along -y after an abort (0: stay)
     search: SearchConfig | None = None  # the spiral search on a stall (None: the paper's ESC)
+    adaptive: AdaptiveConfig | None = None  # feed while free, back off when wedged (None: paper)
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -257,11 +259,15 @@ def run_insertion(
     sees every iteration and stops the run by returning False. Aborts that leave the object
     pressed (strain, following error, lost tracking) back off ``config.back_off_m``.
     With ``config.search``, a stalled ESC's command gets the spiral's lateral offset, and
-    the lateral travel of both is bounded (``estac.control.search``).
+    the lateral travel of both is bounded (``estac.control.search``). With
+    ``config.adaptive``, the ESC's estimate is fed along the axis while nothing is felt and
+    backed off when wedged (``estac.control.adaptive``).
     """
     guarded = GuardedArm(arm, SafetyEnvelope(config.safety), task_frame)
     esc = ExtremumSeekingController(config.esc)
     search = None if config.search is None else SpiralSearch(config.search)
+    adaptation = (None if config.adaptive is None
+                  else ContactAdaptation(config.adaptive, config.depth_m))
     source = StrainSource(tactile, strain_factory or config.strain_factory(), config.read_timeout_s)
     probe = Probe(source, guarded, config.depth_m)
     samples: list[IterationSample] = []
@@ -290,6 +296,9 @@ def run_insertion(
             else:
                 if t_pending_s is not None:
                     esc.update(t_pending_s, value)
+                if adaptation is not None:
+                    esc.shift(adaptation.shift(t_s, seen.strain_px, esc.theta_hat,
+                                               seen.theta_measured))
                 if search is None:
                     desired = esc.command(t_s)
                 else:

@@ -1,0 +1,115 @@
+"""Contact-adaptive advance for the ESC (``esc-adaptive``): an extension beyond the paper.
+
+The paper's ESC advances only as fast as its gradient estimate allows: with its gains, about
+0.14 mm/s when nothing touches, so a 15 mm keyway takes over 100 s even when aligned. The
+objective's slope along the insertion axis is known there (L_insertion falls 1 m per metre
+of advance, and the strain reads 0), so nothing needs estimating: ``ContactAdaptation``
+moves the ESC's estimate of the insertion axis forward at ``free_feed_m_s`` while
+
+- the strain reads 0 (below the tracker's dead band): nothing is felt;
+- the estimate is at most ``max_lead_m`` ahead of the measured tip: nothing blocks the tip
+  unseen (a press the gel does not show yet is taken up by the fingers first);
+- the estimate is short of full depth.
+
+Once a strain is felt the feed stops, and the ESC's own gradient step alone acts, as the
+paper's. The ESC's dither, filters and gains are the paper's and run throughout.
+
+A wedged key (the paper's L1 failures: held by an edge, strain high, no way forward) is
+detected as a strain of at least ``wedged_px`` while the measured tip gains less than
+``wedge_progress_m`` along the axis over ``wedge_window_s``. The estimate then backs off
+``back_off_m`` along the axis at ``back_off_speed_m_s`` (the ESC keeps wiggling, from a
+place where the edge no longer holds the tip), at most ``max_back_offs`` times a run.
+
+Pure: no clock, no I/O; time, strain, the estimate and the measured tip are arguments.
+The safety envelope judges every command as before (``estac.control.safety``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+_Y = 1  # theta's insertion axis
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """The feed and the wedge back-off; metres, seconds, tracker pixels; task frame."""
+
+    free_feed_m_s: float = 0.001  # advance while nothing is felt: 7x the paper's ESC
+    max_lead_m: float = 0.001  # ... and the estimate is at most this ahead of the measured
+    # tip: the insertion dither's amplitude (0.5 mm) and as much again
+    wedged_px: float = 8.0  # a strain this high ...
+    wedge_window_s: float = 8.0  # ... for this long ...
+    wedge_progress_m: float = 0.0002  # ... with the tip gaining less than this is a wedge
+    back_off_m: float = 0.001  # then the estimate retreats this far along the axis ...
+    back_off_speed_m_s: float = 0.001  # ... at this speed
+    max_back_offs: int = 4  # per run
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"AdaptiveConfig.{item.name} must be finite and > 0, "
+                                 f"got {value}")
+        if self.max_back_offs != int(self.max_back_offs):
+            raise ValueError("AdaptiveConfig.max_back_offs must be a whole number")
+
+
+class ContactAdaptation:
+    """Feed the estimate it while free, back it off when wedged: ``shift`` returns what to add
+    to the ESC's estimate (6,) at each iteration."""
+
+    def __init__(self, config: AdaptiveConfig, depth_m: float) -> None:
+        self.config = config
+        self._depth_m = depth_m
+        self._t_prev_s: float | None = None
+        self._pressed: deque[tuple[float, float]] = deque()  # (t_s, measured y) while pressed
+        self._retreat_left_m = 0.0
+        self.back_offs = 0
+
+    @property
+    def backing_off(self) -> bool:
+        return self._retreat_left_m > 0.0
+
+    def shift(self, t_s: float, strain_px: float, theta_hat: NDArray,
+              theta_measured: NDArray) -> NDArray:
+        """The change to the estimate for this iteration (only its insertion axis moves).
+        ``strain_px`` as the tracker reports it (0 within the dead band); times must not
+        decrease; a NaN measured tip feeds nothing."""
+        dt_s = 0.0 if self._t_prev_s is None else t_s - self._t_prev_s
+        if dt_s < 0.0:
+            raise ValueError(f"t_s must not decrease: {t_s} after {self._t_prev_s}")
+        self._t_prev_s = t_s
+        delta = np.zeros(6)
+        y_hat_m, y_m = float(theta_hat[_Y]), float(theta_measured[_Y])
+        c = self.config
+        if self.backing_off:
+            step_m = min(self._retreat_left_m, c.back_off_speed_m_s * dt_s)
+            self._retreat_left_m -= step_m
+            delta[_Y] = -step_m
+        elif self._wedged(t_s, strain_px, y_m):
+            self.back_offs += 1
+            self._retreat_left_m = c.back_off_m
+            self._pressed.clear()
+        elif strain_px <= 0.0 and y_hat_m - y_m <= c.max_lead_m and y_hat_m < self._depth_m:
+            delta[_Y] = min(c.free_feed_m_s * dt_s, self._depth_m - y_hat_m)
+        return delta
+
+    def _wedged(self, t_s: float, strain_px: float, y_m: float) -> bool:
+        c = self.config
+        if strain_px < c.wedged_px or not math.isfinite(y_m) or self.back_offs >= c.max_back_offs:
+            self._pressed.clear()
+            return False
+        pressed = self._pressed
+        pressed.append((t_s, y_m))
+        while t_s - pressed[0][0] > c.wedge_window_s:
+            pressed.popleft()
+        if t_s - pressed[0][0] < 0.95 * c.wedge_window_s:
+            return False  # not pressed for a full window yet
+        ys = [y for _, y in pressed]
+        return max(ys) - ys[0] < c.wedge_progress_m

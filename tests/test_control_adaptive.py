@@ -1,0 +1,131 @@
+"""esc-adaptive's feed and wedge back-off: when each acts, how far, and that the loop with
+them still commands only what the envelope allows and stops the arm."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from control_fakes import (
+    DecodingStrain,
+    FakeArm,
+    FakeTactile,
+    HoleWorld,
+    RenderedTactile,
+    task_frame,
+)
+
+from estac.control.adaptive import AdaptiveConfig, ContactAdaptation
+from estac.control.controllers import CONTROLLERS
+from estac.control.insertion import InsertionConfig, run_insertion
+from estac.control.safety import SafetyConfig, StopReason
+
+DT_S = 1 / 15
+
+
+def _theta(y_m: float) -> np.ndarray:
+    theta = np.zeros(6)
+    theta[1] = y_m
+    return theta
+
+
+def _run(adaptation: ContactAdaptation, seconds: float, strain_px: float,
+         tip_y_m=lambda y_hat: y_hat) -> tuple[float, list[float]]:
+    """Feed the adaptation ``seconds`` of frames; the estimate moves by its shifts and the
+    tip at ``tip_y_m(estimate)``. Returns the final estimate and each step's shift."""
+    y_hat, shifts = 0.0, []
+    for k in range(round(seconds / DT_S)):
+        delta = adaptation.shift(k * DT_S, strain_px, _theta(y_hat), _theta(tip_y_m(y_hat)))
+        assert np.count_nonzero(delta[[0, 2, 3, 4, 5]]) == 0  # only the insertion axis
+        y_hat += delta[1]
+        shifts.append(delta[1])
+    return y_hat, shifts
+
+
+def test_nothing_felt_feeds_the_estimate_at_the_free_feed() -> None:
+    config = AdaptiveConfig()
+    y_hat, _ = _run(ContactAdaptation(config, depth_m=0.02), 3.0, strain_px=0.0)
+    assert y_hat == pytest.approx(3.0 * config.free_feed_m_s, rel=0.03)
+
+
+def test_a_felt_strain_stops_the_feed() -> None:
+    y_hat, _ = _run(ContactAdaptation(AdaptiveConfig(), depth_m=0.02), 3.0, strain_px=3.2)
+    assert y_hat == 0.0
+
+
+def test_a_tip_that_does_not_follow_stops_the_feed() -> None:
+    config = AdaptiveConfig()
+    y_hat, _ = _run(ContactAdaptation(config, depth_m=0.02), 5.0, strain_px=0.0,
+                    tip_y_m=lambda _: 0.0)  # blocked at the start, and the gel feels nothing
+    assert config.max_lead_m <= y_hat <= config.max_lead_m + config.free_feed_m_s * DT_S
+
+
+def test_the_feed_stops_at_full_depth() -> None:
+    y_hat, _ = _run(ContactAdaptation(AdaptiveConfig(), depth_m=0.002), 5.0, strain_px=0.0)
+    assert y_hat == pytest.approx(0.002)
+
+
+def test_a_wedge_backs_the_estimate_off_at_its_speed_a_bounded_number_of_times() -> None:
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    y_hat, shifts = _run(adaptation, 200.0, strain_px=10.0, tip_y_m=lambda _: 0.0)
+    assert adaptation.back_offs == config.max_back_offs
+    assert y_hat == pytest.approx(-config.max_back_offs * config.back_off_m)
+    assert min(shifts) >= -config.back_off_speed_m_s * DT_S - 1e-12
+    first = next(k for k, s in enumerate(shifts) if s < 0)  # the wedge needs a full window
+    assert first * DT_S >= 0.95 * config.wedge_window_s
+
+
+def test_progress_under_strain_is_no_wedge() -> None:
+    adaptation = ContactAdaptation(AdaptiveConfig(), depth_m=0.02)
+    y_hat = 0.0
+    for k in range(300):  # 20 s pressing at 10 px, but the tip gains 0.1 mm/s
+        y_hat += adaptation.shift(k * DT_S, 10.0, _theta(y_hat), _theta(1e-4 * k * DT_S))[1]
+    assert adaptation.back_offs == 0 and y_hat == 0.0
+
+
+@pytest.mark.parametrize(("name", "value"), [("free_feed_m_s", 0.0), ("wedged_px", math.nan),
+                                             ("max_back_offs", 1.5)])
+def test_config_validation_names_the_field(name: str, value: float) -> None:
+    with pytest.raises(ValueError, match=f"AdaptiveConfig.{name}"):
+        AdaptiveConfig(**{name: value})
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_esc_adaptive_inserts_and_commands_only_within_the_envelope(seed: int) -> None:
+    """Property over seeded worlds: every command is inside the arena and within a step of
+    the last, and the arm is stopped at the end (the envelope is unchanged around it)."""
+    rng = np.random.default_rng(seed)
+    world = HoleWorld(x_hole_m=float(rng.uniform(-0.0015, 0.0015)), seed=seed)
+    arm, tactile = FakeArm(world), RenderedTactile(world)  # through the real strain estimator
+    safety = SafetyConfig()
+    config = InsertionConfig(depth_m=world.depth_m, timeout_s=120.0, safety=safety)
+    seen = []
+    with arm, tactile:
+        outcome = CONTROLLERS["esc-adaptive"](arm, tactile, config, task_frame(), seen.append)
+    assert outcome.reason is StopReason.SUCCESS
+    commands = np.array([s.theta_command for s in seen if np.isfinite(s.theta_command).all()])
+    lower, upper = safety.arena()
+    assert np.all(commands >= lower - 1e-12) and np.all(commands <= upper + 1e-12)
+    assert np.all(np.abs(np.diff(commands, axis=0)) <= safety.step_limit() + 1e-12)
+    assert arm.calls[-1] == "stop"
+
+
+def test_the_feed_shortens_an_insertion_in_the_fake_hole() -> None:
+    """Simulated seconds, same world and seed (the chamfer 1.5 mm off, then 5 mm of hole).
+    The fake's walls are not physical (a tip that strays out of the clearance deep in the
+    hole is pressed at once by the depth it has lost), so only a start both controllers
+    insert from is compared; the twin's protocols are ``estac-experiment``'s
+    (docs/results.md)."""
+    durations = {}
+    for adaptive in (None, AdaptiveConfig()):
+        world = HoleWorld(x_hole_m=-0.0015, seed=3)
+        with FakeArm(world) as arm, FakeTactile(world) as tactile:
+            result = run_insertion(
+                arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0,
+                                              adaptive=adaptive),
+                task_frame(), strain_factory=DecodingStrain)
+        assert result.reason is StopReason.SUCCESS
+        durations[adaptive is not None] = result.duration_s
+    assert durations[True] < durations[False] / 2
