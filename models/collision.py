@@ -68,9 +68,13 @@ def collision_geometry(
     fitted: bool = True,
 ) -> CollisionGeometry:
     """The object's convex pieces: its construction, or CoACD, fitted to the opening (unless
-    ``fitted`` is False: the baseline ``estac-bench sim`` compares with), chamfered (cached)."""
+    ``fitted`` is False: the baseline ``estac-bench sim`` compares with), chamfered (cached).
+    A fit tighter than the twin's contacts resolve is a ``ValueError`` (``check_resolved_fit``)."""
     if obj.held_pieces and obj.target_pieces:
         return CollisionGeometry(list(obj.held_pieces), list(obj.target_pieces), "construction")
+    from estac.models.fit_play import check_resolved_fit
+
+    check_resolved_fit(obj)  # a fit tighter than the contacts resolve is refused
     params = params or CoacdParams()
     cache = (cache_dir or user_cache_dir()) / "collision"
     key = _key(

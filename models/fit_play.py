@@ -152,6 +152,41 @@ ADMIT_LIFT_FRACTIONS = (0.2, 0.5, 0.8)  # of the depth; the seat itself may be a
 ADMIT_SAMPLES = 5000  # surface points a part: enough to find a missing hole, about a second
 
 
+# The twin's contacts sink about 0.04 mm into a wall while wiggling (docs/simulation.md): a fit
+# with less play than this is not resolved, however its pieces follow the meshes (00014: 0.01).
+MIN_RESOLVED_PLAY_M = 5e-5
+RESOLVED_PLAY_LIFT_FRACTION = 0.5  # of the depth: clear of a seat that may be a press fit
+
+
+def check_resolved_fit(obj: InsertionObject) -> None:
+    """Refuse (``ValueError``) a fit with less play halfway out than the twin's contacts
+    resolve. The play (a few seconds to measure) is cached by the meshes' hashes."""
+    import json
+
+    from estac.models.assets import user_cache_dir
+    from estac.models.collision import mesh_hash
+
+    key = f"{mesh_hash(obj.held_mesh)}-{mesh_hash(obj.target_mesh)}-{obj.depth_m:.6f}"
+    path = user_cache_dir() / "fit" / f"{key}.json"
+    try:
+        play_m = float(json.loads(path.read_text())["least_play_m"])
+    except (OSError, ValueError, KeyError):
+        penetration = mesh_penetration_of(obj.held_mesh, obj.target_mesh, ADMIT_SAMPLES)
+        lifts_m = np.array([RESOLVED_PLAY_LIFT_FRACTION * obj.depth_m])
+        directions_rad = np.arange(DIRECTIONS) * 2 * np.pi / DIRECTIONS
+        play_m = float(np.nanmin(lateral_play_m(penetration, obj.T_target_opening, lifts_m,
+                                                directions_rad)))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(".tmp")
+        partial.write_text(json.dumps({"least_play_m": play_m}))
+        partial.replace(path)
+    if play_m < MIN_RESOLVED_PLAY_M:
+        raise ValueError(
+            f"{obj.object_id}: a {play_m * 1e3:.3f} mm fit halfway out, tighter than the "
+            f"twin's contacts resolve ({MIN_RESOLVED_PLAY_M * 1e3:.2f} mm: they sink about "
+            "0.04 mm into a wall; docs/simulation.md)")
+
+
 def first_interference(obj: InsertionObject) -> tuple[float, float] | None:
     """``(lift_m, overlap_m)`` at the first lift out of the assembled pose (along the
     opening's axis, ``ADMIT_LIFT_FRACTIONS`` of the depth) where the held part still overlaps

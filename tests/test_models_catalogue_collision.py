@@ -223,3 +223,25 @@ def test_play_is_not_measured_where_the_parts_interfere_unslid():
 
     play = fit_play.lateral_play_m(interfering, np.eye(4), np.array([0.0, 1e-3]), np.zeros(1))
     assert np.isnan(play[0, 0]) and abs(play[1, 0] - 0.41e-3) < 2 * fit_play.RESOLUTION_M
+
+
+def test_a_fit_tighter_than_the_contacts_resolve_is_refused_before_decomposing(
+        tmp_path, monkeypatch):
+    """A 0.02 mm fit (the twin's contacts sink about 0.04 mm into a wall): refused, named,
+    and nothing decomposed; the measured play is cached, so the refusal costs once."""
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    plug = trimesh.creation.cylinder(radius=0.00348, height=0.03, sections=24)
+    plug.apply_translation([0.0, 0.0, 0.015])
+    socket = trimesh.creation.annulus(r_min=0.0035, r_max=0.009, height=0.02, sections=24)
+    socket.apply_translation([0.0, 0.0, 0.01])
+    plug.export(tmp_path / "plug.obj")
+    socket.export(tmp_path / "socket.obj")
+    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
+    (tmp_path / "tight.yaml").write_text(yaml.safe_dump(spec))
+    tight = load_object_file(tmp_path / "tight.yaml")
+    monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
+    for _ in range(2):
+        with pytest.raises(ValueError, match=r"a 0\.0[12]\d mm fit halfway out, tighter than "
+                                             r"the twin's contacts resolve \(0\.05 mm"):
+            collision.collision_geometry(tight)
+    assert len(list((tmp_path / "cache" / "fit").glob("*.json"))) == 1
