@@ -122,3 +122,22 @@ def test_bad_survey_input_is_one_line(tmp_path, capsys) -> None:
         assert assets.main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (SHARED / "00015").is_dir(), reason="AutoMate meshes not present")
+def test_every_assembly_the_twin_takes_keeps_80_percent_of_its_play(tmp_path) -> None:
+    """Issue 25's check over every AutoMate assembly present (about 1.5 h on 2 cores, CoACD
+    included; decompositions come from the user's cache). Refused rows must be the stated
+    refusals: a mesh no standard repair closes, or a fit the twin's contacts cannot resolve."""
+    out = tmp_path / "play.csv"
+    assert assets.main(["--assets", str(SHARED), "play", "--all", "--out", str(out), "-q"]) == 0
+    rows = list(read_rows(out).values())
+    assert [r.object_id for r in rows if r.status == "measured" and not r.meets_goal] == []
+    refused = [r for r in rows if r.status == "refused"]
+    assert all("not watertight" in r.reason or "tighter than the twin's contacts" in r.reason
+               for r in refused), [r.reason for r in refused]
+    assert len(rows) - len(refused) >= 85  # of the 100 released
