@@ -9,10 +9,16 @@ moves the ESC's estimate of the insertion axis forward at ``free_feed_m_s`` whil
 - the strain reads 0 (below the tracker's dead band): nothing is felt;
 - the estimate is at most ``max_lead_m`` ahead of the measured tip: nothing blocks the tip
   unseen (a press the gel does not show yet is taken up by the fingers first);
-- the estimate is short of full depth.
+- the estimate is short of full depth;
+- no strain has been felt since the tip was last ``resume_m`` shallower than now.
 
-Once a strain is felt the feed stops, and the ESC's own gradient step alone acts, as the
-paper's. The ESC's dither, filters and gains are the paper's and run throughout.
+A felt strain stops the feed, and the ESC's own gradient step alone acts, as the paper's
+(with esc-search's spiral on a stall). The feed resumes only once the tip has gone
+``resume_m`` deeper than where the strain was felt: past the pin or edge it met. Resumed at
+once, it pressed the tip back onto a flat face each time the strain fell below the dead band;
+the strain then rose over the search's contact level and ended the search for good (L3,
+started 2.5 mm off: a timeout, where esc-search inserts). The ESC's dither, filters and gains
+are the paper's and run throughout.
 
 A wedged key (the paper's L1 failures: held by an edge, strain high, no way forward) is
 detected as a strain of at least ``wedged_px`` while the measured tip gains less than
@@ -43,6 +49,7 @@ class AdaptiveConfig:
     free_feed_m_s: float = 0.001  # advance while nothing is felt: 7x the paper's ESC
     max_lead_m: float = 0.001  # ... and the estimate is at most this ahead of the measured
     # tip: the insertion dither's amplitude (0.5 mm) and as much again
+    resume_m: float = 0.001  # after a felt strain, the feed waits for the tip this much deeper
     wedged_px: float = 8.0  # a strain this high ...
     wedge_window_s: float = 8.0  # ... for this long ...
     wedge_progress_m: float = 0.0002  # ... with the tip gaining less than this is a wedge
@@ -70,6 +77,7 @@ class ContactAdaptation:
         self._t_prev_s: float | None = None
         self._pressed: deque[tuple[float, float]] = deque()  # (t_s, measured y) while pressed
         self._retreat_left_m = 0.0
+        self._felt_at_y_m: float | None = None  # where a strain was last felt, until passed
         self.back_offs = 0
 
     @property
@@ -88,6 +96,11 @@ class ContactAdaptation:
         delta = np.zeros(6)
         y_hat_m, y_m = float(theta_hat[_Y]), float(theta_measured[_Y])
         c = self.config
+        if strain_px > 0.0 and math.isfinite(y_m):
+            felt = self._felt_at_y_m
+            self._felt_at_y_m = y_m if felt is None else max(felt, y_m)
+        elif self._felt_at_y_m is not None and y_m > self._felt_at_y_m + c.resume_m:
+            self._felt_at_y_m = None  # past what it met
         if self.backing_off:
             step_m = min(self._retreat_left_m, c.back_off_speed_m_s * dt_s)
             self._retreat_left_m -= step_m
@@ -96,7 +109,8 @@ class ContactAdaptation:
             self.back_offs += 1
             self._retreat_left_m = c.back_off_m
             self._pressed.clear()
-        elif strain_px <= 0.0 and y_hat_m - y_m <= c.max_lead_m and y_hat_m < self._depth_m:
+        elif (self._felt_at_y_m is None and y_hat_m - y_m <= c.max_lead_m
+              and y_hat_m < self._depth_m):
             delta[_Y] = min(c.free_feed_m_s * dt_s, self._depth_m - y_hat_m)
         return delta
 

@@ -54,6 +54,17 @@ def test_a_felt_strain_stops_the_feed() -> None:
     assert y_hat == 0.0
 
 
+def test_after_a_felt_strain_the_feed_waits_until_the_tip_is_past_it() -> None:
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    adaptation.shift(0.0, 0.0, _theta(0.0), _theta(0.0))
+    assert adaptation.shift(0.1, 4.0, _theta(0.002), _theta(0.002))[1] == 0.0  # felt at 2 mm
+    for k, tip_y_m in enumerate((0.0025, 0.0029, 0.0015)):  # wiggling, not yet 1 mm past it
+        assert adaptation.shift(0.2 + 0.1 * k, 0.0, _theta(tip_y_m), _theta(tip_y_m))[1] == 0.0
+    fed = adaptation.shift(0.5, 0.0, _theta(0.0031), _theta(0.0031))[1]
+    assert fed == pytest.approx(0.1 * config.free_feed_m_s)
+
+
 def test_a_tip_that_does_not_follow_stops_the_feed() -> None:
     config = AdaptiveConfig()
     y_hat, _ = _run(ContactAdaptation(config, depth_m=0.02), 5.0, strain_px=0.0,
@@ -112,15 +123,15 @@ def test_esc_adaptive_inserts_and_commands_only_within_the_envelope(seed: int) -
     assert arm.calls[-1] == "stop"
 
 
-def test_the_feed_shortens_an_insertion_in_the_fake_hole() -> None:
-    """Simulated seconds, same world and seed (the chamfer 1.5 mm off, then 5 mm of hole).
-    The fake's walls are not physical (a tip that strays out of the clearance deep in the
-    hole is pressed at once by the depth it has lost), so only a start both controllers
-    insert from is compared; the twin's protocols are ``estac-experiment``'s
-    (docs/results.md)."""
+def test_the_feed_shortens_an_aligned_insertion_in_the_fake_hole() -> None:
+    """Simulated seconds, same world and seed, started aligned: nothing is felt until the
+    bottom, which the paper's ESC crawls to. The fake's walls are not physical (a tip that
+    strays out of the clearance deep in the hole is pressed at once by the depth it has
+    lost), so only a start both controllers insert from is compared; the twin's protocols
+    are ``estac-experiment``'s (docs/results.md)."""
     durations = {}
     for adaptive in (None, AdaptiveConfig()):
-        world = HoleWorld(x_hole_m=-0.0015, seed=3)
+        world = HoleWorld(x_hole_m=0.0, seed=5)
         with FakeArm(world) as arm, FakeTactile(world) as tactile:
             result = run_insertion(
                 arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0,
@@ -128,4 +139,4 @@ def test_the_feed_shortens_an_insertion_in_the_fake_hole() -> None:
                 task_frame(), strain_factory=DecodingStrain)
         assert result.reason is StopReason.SUCCESS
         durations[adaptive is not None] = result.duration_s
-    assert durations[True] < durations[False] / 2
+    assert durations[True] < durations[False] / 3
