@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull
 
-from estac.core.isolated import call_isolated
+from estac.core.isolated import ChildProcessCrashed, call_isolated
 from estac.models.assets import user_cache_dir
 from estac.models.catalogue import InsertionObject
 from estac.models.fitted_pieces import FitConfig, fit_pieces
@@ -130,13 +130,28 @@ def decompose(
 ) -> list[trimesh.Trimesh]:
     """CoACD convex pieces of ``mesh``, cached by mesh hash and parameters. CoACD runs in a
     child process (``estac.core.isolated``): a crash in it raises ``ChildProcessCrashed``
-    naming ``part`` ("00015's target") instead of killing this process."""
+    naming ``part`` ("00015's target") instead of killing this process.
+
+    CoACD segfaults on some closed meshes without its manifold preprocessing (00426's
+    socket, at any seed or threshold). Such a part is decomposed again with the
+    preprocessing CoACD chooses ("auto"), which inflates the pieces; the fitting cuts them
+    back to the wall, and the play survey measures what is kept."""
     path = cache / f"coacd-{_key(mesh_hash(mesh), asdict(params))}.npz"
+
+    def run(run_params: CoacdParams) -> list[NDArray]:
+        return call_isolated(_coacd_hull_points, np.asarray(mesh.vertices),
+                             np.asarray(mesh.faces), run_params,
+                             what=f"CoACD decomposing {part}")
 
     def compute() -> list[trimesh.Trimesh]:
         log.info("CoACD decomposition of %s, %d faces (tens of seconds)", part, len(mesh.faces))
-        hulls = call_isolated(_coacd_hull_points, np.asarray(mesh.vertices),
-                              np.asarray(mesh.faces), params, what=f"CoACD decomposing {part}")
+        try:
+            hulls = run(params)
+        except ChildProcessCrashed as exc:
+            if params.preprocess_mode != "off":
+                raise
+            log.warning("%s; again with CoACD's manifold preprocessing", exc)
+            hulls = run(replace(params, preprocess_mode="auto"))
         return [trimesh.convex.convex_hull(points) for points in hulls]
 
     return _cached(path, compute)

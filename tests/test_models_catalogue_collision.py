@@ -245,3 +245,34 @@ def test_a_fit_tighter_than_the_contacts_resolve_is_refused_before_decomposing(
                                              r"the twin's contacts resolve \(0\.05 mm"):
             collision.collision_geometry(tight)
     assert len(list((tmp_path / "cache" / "fit").glob("*.json"))) == 1
+
+
+def test_a_coacd_crash_is_decomposed_again_with_its_preprocessing(tmp_path, monkeypatch):
+    """00426's socket segfaults CoACD without preprocessing; the retry with "auto" is cached
+    under the asked parameters, and a second crash is the caller's."""
+    from estac.core.isolated import ChildProcessCrashed
+
+    modes = []
+
+    def crashing_without_preprocessing(fn, vertices, faces, params, *, what):
+        modes.append(params.preprocess_mode)
+        if params.preprocess_mode == "off":
+            raise ChildProcessCrashed(f"{what} crashed: killed by SIGSEGV")
+        return [np.asarray(vertices)]
+
+    monkeypatch.setattr(collision, "call_isolated", crashing_without_preprocessing)
+    box = trimesh.creation.box(extents=(0.01, 0.01, 0.01))
+    pieces = collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")
+    assert modes == ["off", "auto"] and len(pieces) == 1
+    assert collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")  # cached
+    assert modes == ["off", "auto"]
+
+    def crashing(fn, vertices, faces, params, *, what):
+        modes.append(params.preprocess_mode)
+        raise ChildProcessCrashed(f"{what} crashed: killed by SIGSEGV")
+
+    monkeypatch.setattr(collision, "call_isolated", crashing)
+    with pytest.raises(ChildProcessCrashed, match="a cube crashed"):
+        collision.decompose(box.copy().apply_scale(2.0), collision.CoacdParams(), tmp_path,
+                            "a cube")
+    assert modes[2:] == ["off", "auto"]  # one retry, then the crash is the caller's
