@@ -75,9 +75,11 @@ def signed_distance_of(mesh: trimesh.Trimesh) -> SignedDistance:
     return distance
 
 
-def _halfspaces(vertices: NDArray) -> NDArray:
-    """(F, 4) outward planes ``n . x + d <= 0`` of the hull of ``vertices``."""
-    return ConvexHull(vertices).equations
+def _halfspaces(convex: trimesh.Trimesh) -> NDArray:
+    """(F, 4) outward planes ``n . x + d <= 0`` of a convex mesh's faces. From the faces, not
+    Qhull: a sliver of a cell made Qhull fail its precision check (00441)."""
+    normals = np.asarray(convex.face_normals)
+    return np.column_stack([normals, -np.einsum("fk,fk->f", normals, convex.triangles[:, 0])])
 
 
 def _inside(points: NDArray, planes: NDArray, tol_m: float = 1e-9) -> NDArray:
@@ -87,7 +89,7 @@ def _inside(points: NDArray, planes: NDArray, tol_m: float = 1e-9) -> NDArray:
 def material_points(triangles: NDArray, cell: trimesh.Trimesh, distance: SignedDistance) -> NDArray:
     """The vertices of the solid bounded by ``triangles`` (T, 3, 3) clipped to the convex
     ``cell``: whose hull is the material's hull in the cell."""
-    planes = _halfspaces(cell.vertices)
+    planes = _halfspaces(cell)
     points = [triangles.reshape(-1, 3)[_inside(triangles.reshape(-1, 3), planes)]]
     # the triangles' edges crossing the cell's planes
     starts = triangles.reshape(-1, 3)
