@@ -296,6 +296,14 @@ def group_stats(rows: Sequence[Row]) -> list[dict[str, object]]:
     return found
 
 
+# the registered controllers that are ours, and what they add (named in a report's notes)
+BEYOND_THE_PAPER = {
+    "esc-search": "the paper's ESC with our search on a stall (a twist sweep, then a "
+                  "lateral spiral; control.search)",
+    "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt and "
+                    "a back-off when wedged (control.adaptive)",
+}
+
 def simulation_notes(rows: Sequence[Row]) -> list[str]:
     """How this simulation differs from the paper's robot, from what the rows measured."""
     notes = []
@@ -337,11 +345,11 @@ def simulation_notes(rows: Sequence[Row]) -> list[str]:
                 f"in {quiet} of {len(strained)} trials it never left the {deadband_px:g} px "
                 "dead band, so there the ESC climbed on depth alone."
                 if quiet else f"it left the {deadband_px:g} px dead band in every trial."))
-    searched = sum(r["controller"] == "esc-search" for r in rows)
-    if searched:
-        notes.append(f"{searched} trials ran esc-search: the paper's ESC with our search on a "
-                     "stall (a twist sweep, then a lateral spiral; control.search), which the "
-                     "paper does not have. The paper's numbers beside them are its plain ESC's.")
+    for controller, what in BEYOND_THE_PAPER.items():
+        count = sum(r["controller"] == controller for r in rows)
+        if count:
+            notes.append(f"{count} trials ran {controller}: {what}, which the paper does not "
+                         "have. The paper's numbers beside them are its plain ESC's.")
     timeouts = [r for r in rows if r["stop_reason"] == TIMEOUT]
     if timeouts:
         limit = sorted({r["max_time_s"] for r in timeouts})

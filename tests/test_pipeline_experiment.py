@@ -212,16 +212,18 @@ def test_vision_table_splits_chamfered_and_not():
 
 def test_report_writes_tables_notes_and_plots(tmp_path):
     rows = (_trials(3, 2, init="perturb x=-2.5", max_strain_px=4.0)
-            + _trials(3, 1, init="perturb x=1.9", max_strain_px=0.0, controller="esc-search"))
+            + _trials(3, 1, init="perturb x=1.9", max_strain_px=0.0, controller="esc-search")
+            + _trials(2, 2, init="perturb z=1.9", max_strain_px=0.0, controller="esc-adaptive"))
     written = write_report("one-axis", rows, tmp_path)
     assert {p.name for p in written} == {"tables.md", "success_vs_perturbation.png",
                                          "insertion_times.png"}
     assert all(p.stat().st_size > 1000 for p in written)
     notes = (tmp_path / "tables.md").read_text().split("How the simulation differs")[1]
     assert "parametric locks (L4; estac.models.locks)" in notes
-    assert "3 of 6 trials ran out of time" in notes
-    assert "in 3 of 6 trials it never left the 3 px dead band" in notes
+    assert "3 of 8 trials ran out of time" in notes
+    assert "in 5 of 8 trials it never left the 3 px dead band" in notes
     assert "3 trials ran esc-search" in notes  # beyond the paper, and said so
+    assert "2 trials ran esc-adaptive: esc-search with a 1 mm/s feed" in notes
 
 
 def test_paper_results_spot_checks():
