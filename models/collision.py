@@ -25,12 +25,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
-from scipy.spatial import ConvexHull
 
 from estac.core.isolated import ChildProcessCrashed, call_isolated
 from estac.models.assets import user_cache_dir
 from estac.models.catalogue import InsertionObject
-from estac.models.fitted_pieces import FitConfig, fit_pieces
+from estac.models.fitted_pieces import FitConfig, fit_pieces, halfspaces_of
 
 log = logging.getLogger(__name__)
 
@@ -366,8 +365,7 @@ class _Convex:
     """A convex piece as half-spaces, with surface samples for overlap tests."""
 
     def __init__(self, piece: trimesh.Trimesh, samples: int = 300) -> None:
-        hull = ConvexHull(piece.vertices)
-        self.equations = hull.equations  # n . x + d <= 0 inside
+        self.equations = halfspaces_of(piece)  # n . x + d <= 0 inside
         self.lo, self.hi = piece.bounds
         self.points = np.vstack([piece.vertices, piece.sample(samples, seed=0)])
 

@@ -75,11 +75,12 @@ def signed_distance_of(mesh: trimesh.Trimesh) -> SignedDistance:
     return distance
 
 
-def _halfspaces(convex: trimesh.Trimesh) -> NDArray:
+def halfspaces_of(convex: trimesh.Trimesh) -> NDArray:
     """(F, 4) outward planes ``n . x + d <= 0`` of a convex mesh's faces. From the faces, not
-    Qhull: a sliver of a cell made Qhull fail its precision check (00441)."""
+    Qhull: slivers made Qhull fail its precision check (00083's cells, 00143's pieces)."""
     normals = np.asarray(convex.face_normals)
-    return np.column_stack([normals, -np.einsum("fk,fk->f", normals, convex.triangles[:, 0])])
+    planes = np.column_stack([normals, -np.einsum("fk,fk->f", normals, convex.triangles[:, 0])])
+    return planes[np.linalg.norm(normals, axis=1) > 0.5]  # a degenerate face has no normal
 
 
 def _inside(points: NDArray, planes: NDArray, tol_m: float = 1e-9) -> NDArray:
@@ -89,7 +90,7 @@ def _inside(points: NDArray, planes: NDArray, tol_m: float = 1e-9) -> NDArray:
 def material_points(triangles: NDArray, cell: trimesh.Trimesh, distance: SignedDistance) -> NDArray:
     """The vertices of the solid bounded by ``triangles`` (T, 3, 3) clipped to the convex
     ``cell``: whose hull is the material's hull in the cell."""
-    planes = _halfspaces(cell)
+    planes = halfspaces_of(cell)
     points = [triangles.reshape(-1, 3)[_inside(triangles.reshape(-1, 3), planes)]]
     # the triangles' edges crossing the cell's planes
     starts = triangles.reshape(-1, 3)

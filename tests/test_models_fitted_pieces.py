@@ -95,3 +95,17 @@ def test_material_points_are_the_solid_clipped_to_the_cell() -> None:
 def test_fit_config_is_checked(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field.split("_")[0]):
         FitConfig(**{field: value})
+
+
+def test_half_spaces_come_from_the_faces_and_skip_degenerate_ones() -> None:
+    from estac.models.fitted_pieces import halfspaces_of
+
+    box = trimesh.creation.box(extents=(0.002, 0.002, 0.002))
+    sliver = trimesh.Trimesh(np.vstack([box.vertices, [[0.001, 0.001, 0.001]]]),
+                             np.vstack([box.faces, [[0, 0, 8]]]), process=False)  # no area
+    planes = halfspaces_of(sliver)
+    assert len(planes) == 12 and np.allclose(np.linalg.norm(planes[:, :3], axis=1), 1.0)
+    inside = np.array([[0.0, 0.0, 0.0], [0.0009, -0.0009, 0.0]])
+    outside = np.array([[0.0011, 0.0, 0.0], [0.0, 0.0, -0.0015]])
+    assert (inside @ planes[:, :3].T + planes[:, 3] <= 0).all()
+    assert ((outside @ planes[:, :3].T + planes[:, 3]).max(axis=1) > 0).all()
