@@ -5,16 +5,9 @@ from __future__ import annotations
 
 import math
 
+import control_fakes as fakes
 import numpy as np
 import pytest
-from control_fakes import (
-    DecodingStrain,
-    FakeArm,
-    FakeTactile,
-    HoleWorld,
-    RenderedTactile,
-    task_frame,
-)
 
 from estac.control.adaptive import AdaptiveConfig, ContactAdaptation
 from estac.control.controllers import CONTROLLERS
@@ -108,13 +101,15 @@ def test_esc_adaptive_inserts_and_commands_only_within_the_envelope(seed: int) -
     """Property over seeded worlds: every command is inside the arena and within a step of
     the last, and the arm is stopped at the end (the envelope is unchanged around it)."""
     rng = np.random.default_rng(seed)
-    world = HoleWorld(x_hole_m=float(rng.uniform(-0.0015, 0.0015)), seed=seed)
-    arm, tactile = FakeArm(world), RenderedTactile(world)  # through the real strain estimator
+    world = fakes.HoleWorld(x_hole_m=float(rng.uniform(-0.0015, 0.0015)), seed=seed)
+    # through the real strain estimator, on rendered gel images
+    arm, tactile = fakes.FakeArm(world), fakes.RenderedTactile(world)
     safety = SafetyConfig()
     config = InsertionConfig(depth_m=world.depth_m, timeout_s=120.0, safety=safety)
     seen = []
     with arm, tactile:
-        outcome = CONTROLLERS["esc-adaptive"](arm, tactile, config, task_frame(), seen.append)
+        outcome = CONTROLLERS["esc-adaptive"](arm, tactile, config, fakes.task_frame(),
+                                              seen.append)
     assert outcome.reason is StopReason.SUCCESS
     commands = np.array([s.theta_command for s in seen if np.isfinite(s.theta_command).all()])
     lower, upper = safety.arena()
@@ -131,12 +126,12 @@ def test_the_feed_shortens_an_aligned_insertion_in_the_fake_hole() -> None:
     are ``estac-experiment``'s (docs/results.md)."""
     durations = {}
     for adaptive in (None, AdaptiveConfig()):
-        world = HoleWorld(x_hole_m=0.0, seed=5)
-        with FakeArm(world) as arm, FakeTactile(world) as tactile:
+        world = fakes.HoleWorld(x_hole_m=0.0, seed=5)
+        with fakes.FakeArm(world) as arm, fakes.FakeTactile(world) as tactile:
             result = run_insertion(
                 arm, tactile, InsertionConfig(depth_m=world.depth_m, timeout_s=120.0,
                                               adaptive=adaptive),
-                task_frame(), strain_factory=DecodingStrain)
+                fakes.task_frame(), strain_factory=fakes.DecodingStrain)
         assert result.reason is StopReason.SUCCESS
         durations[adaptive is not None] = result.duration_s
     assert durations[True] < durations[False] / 3

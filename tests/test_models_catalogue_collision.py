@@ -71,17 +71,22 @@ def _edge_points(edge: chamfer.RoundEdge, inset_m: float, count: int = 36) -> np
     ]
 
 
-@pytest.fixture
-def user_object(tmp_path):
-    plug = trimesh.creation.cylinder(radius=0.0032, height=0.03, sections=24)
+def peg_in_tube(folder, plug_radius_m: float):
+    """A user object: a peg of ``plug_radius_m`` in a 7.2 mm bore, 20 mm deep (24-sided)."""
+    plug = trimesh.creation.cylinder(radius=plug_radius_m, height=0.03, sections=24)
     plug.apply_translation([0.0, 0.0, 0.015])
     socket = trimesh.creation.annulus(r_min=0.0036, r_max=0.009, height=0.02, sections=24)
     socket.apply_translation([0.0, 0.0, 0.01])
-    plug.export(tmp_path / "plug.obj")
-    socket.export(tmp_path / "socket.obj")
+    plug.export(folder / "plug.obj")
+    socket.export(folder / "socket.obj")
     spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
-    (tmp_path / "peg.yaml").write_text(yaml.safe_dump(spec))
-    return load_object_file(tmp_path / "peg.yaml")
+    (folder / "peg.yaml").write_text(yaml.safe_dump(spec))
+    return load_object_file(folder / "peg.yaml")
+
+
+@pytest.fixture
+def user_object(tmp_path):
+    return peg_in_tube(tmp_path, 0.0032)
 
 
 def test_decomposition_is_cached_on_disk(user_object, tmp_path, monkeypatch):
@@ -230,15 +235,7 @@ def test_a_fit_tighter_than_the_contacts_resolve_is_refused_before_decomposing(
     """A 0.02 mm fit (the twin's contacts sink about 0.04 mm into a wall): refused, named,
     and nothing decomposed; the measured play is cached, so the refusal costs once."""
     monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
-    plug = trimesh.creation.cylinder(radius=0.00348, height=0.03, sections=24)
-    plug.apply_translation([0.0, 0.0, 0.015])
-    socket = trimesh.creation.annulus(r_min=0.0035, r_max=0.009, height=0.02, sections=24)
-    socket.apply_translation([0.0, 0.0, 0.01])
-    plug.export(tmp_path / "plug.obj")
-    socket.export(tmp_path / "socket.obj")
-    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
-    (tmp_path / "tight.yaml").write_text(yaml.safe_dump(spec))
-    tight = load_object_file(tmp_path / "tight.yaml")
+    tight = peg_in_tube(tmp_path, 0.00358)
     monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
     for _ in range(2):
         with pytest.raises(ValueError, match=r"a 0\.0[12]\d mm fit halfway out, tighter than "
