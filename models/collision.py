@@ -34,7 +34,7 @@ from estac.models.fitted_pieces import FitConfig, fit_pieces, halfspaces_of
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "7"  # bump when the fitting, chamfer or repair code changes its output
+GEOMETRY_VERSION = "8"  # bump when the fitting, chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -89,16 +89,19 @@ def collision_geometry(
     def compute() -> list[trimesh.Trimesh]:
         from estac.models.chamfer import chamfer_pieces, mesh_edges
 
+        if obj.chamfer_mm > 0:  # cut into the pieces as released, cached under their own key
+            released = collision_geometry(replace(obj, chamfer_mm=0.0), params=params,
+                                          cache_dir=cache_dir, fitted=fitted)
+            target_edge, held_edge = mesh_edges(obj)
+            held = chamfer_pieces(released.held, held_edge, obj.chamfer_mm * 1e-3)
+            target = chamfer_pieces(released.target, target_edge, obj.chamfer_mm * 1e-3)
+            return [*held, _SEPARATOR, *target]
         held = decompose(obj.held_mesh, params, cache, f"{obj.object_id}'s held part")
         target = decompose(obj.target_mesh, params, cache, f"{obj.object_id}'s target")
         if fitted:
             held, target = _fitted_to_the_opening(obj, held, target)
         target = trim_overlaps(held, target, obj.target_mesh)
         held = trim_overlaps(target, held, obj.held_mesh)  # a bore's hulls around a post
-        if obj.chamfer_mm > 0:
-            target_edge, held_edge = mesh_edges(obj)
-            held = chamfer_pieces(held, held_edge, obj.chamfer_mm * 1e-3)
-            target = chamfer_pieces(target, target_edge, obj.chamfer_mm * 1e-3)
         return [*held, _SEPARATOR, *target]
 
     pieces = _cached(cache / f"{key}.npz", compute)

@@ -155,36 +155,44 @@ ADMIT_SAMPLES = 5000  # surface points a part: enough to find a missing hole, ab
 # The twin's contacts sink about 0.04 mm into a wall while wiggling (docs/simulation.md): a fit
 # with less play than this is not resolved, however its pieces follow the meshes (00014: 0.01).
 MIN_RESOLVED_PLAY_M = 5e-5
-RESOLVED_PLAY_LIFT_FRACTION = 0.5  # of the depth: clear of a seat that may be a press fit
+# At every lift the play is measured at (00062: 0.037 mm in its seat, 0.064 mm and more out of
+# it); a lift where the meshes interfere unslid (a press-fit seat) is first_interference's.
+RESOLVED_PLAY_LIFT_FRACTIONS = LIFT_FRACTIONS
 
 
 def check_resolved_fit(obj: InsertionObject) -> None:
-    """Refuse (``ValueError``) a fit with less play halfway out than the twin's contacts
-    resolve. The play (a few seconds to measure) is cached by the meshes' hashes."""
+    """Refuse (``ValueError``) a fit with less play, at some lift from the seat out, than the
+    twin's contacts resolve. The play (a few seconds to measure) is cached by the meshes'
+    hashes and the lifts."""
     import json
 
     from estac.models.assets import user_cache_dir
     from estac.models.collision import mesh_hash
 
-    key = f"{mesh_hash(obj.held_mesh)}-{mesh_hash(obj.target_mesh)}-{obj.depth_m:.6f}"
+    lifts_m = np.array(RESOLVED_PLAY_LIFT_FRACTIONS) * obj.depth_m
+    lifts_key = "-".join(f"{lift * 1e6:.0f}" for lift in lifts_m)
+    key = f"{mesh_hash(obj.held_mesh)}-{mesh_hash(obj.target_mesh)}-{lifts_key}"
     path = user_cache_dir() / "fit" / f"{key}.json"
     try:
-        play_m = float(json.loads(path.read_text())["least_play_m"])
+        cached = json.loads(path.read_text())
+        play_m, lift_m = float(cached["least_play_m"]), float(cached["at_lift_m"])
     except (OSError, ValueError, KeyError):
         penetration = mesh_penetration_of(obj.held_mesh, obj.target_mesh, ADMIT_SAMPLES)
-        lifts_m = np.array([RESOLVED_PLAY_LIFT_FRACTION * obj.depth_m])
         directions_rad = np.arange(DIRECTIONS) * 2 * np.pi / DIRECTIONS
-        play_m = float(np.nanmin(lateral_play_m(penetration, obj.T_target_opening, lifts_m,
-                                                directions_rad)))
+        play = lateral_play_m(penetration, obj.T_target_opening, lifts_m, directions_rad)
+        # a lift where the parts interfere unslid (all NaN) is first_interference's refusal
+        least_m = np.where(np.isnan(play), np.inf, play).min(axis=1)
+        play_m, lift_m = float(least_m.min()), float(lifts_m[np.argmin(least_m)])
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_suffix(".tmp")
-        partial.write_text(json.dumps({"least_play_m": play_m}))
+        partial.write_text(json.dumps({"least_play_m": play_m, "at_lift_m": lift_m}))
         partial.replace(path)
     if play_m < MIN_RESOLVED_PLAY_M:
+        where = f"{lift_m * 1e3:.1f} mm out of its seat" if lift_m > 0 else "in its seat"
         raise ValueError(
-            f"{obj.object_id}: a {play_m * 1e3:.3f} mm fit halfway out, tighter than the "
-            f"twin's contacts resolve ({MIN_RESOLVED_PLAY_M * 1e3:.2f} mm: they sink about "
-            "0.04 mm into a wall; docs/simulation.md)")
+            f"{obj.object_id}: a {play_m * 1e3:.3f} mm fit {where}, tighter than the twin's "
+            f"contacts resolve ({MIN_RESOLVED_PLAY_M * 1e3:.2f} mm: they sink about 0.04 mm "
+            "into a wall; docs/simulation.md)")
 
 
 def first_interference(obj: InsertionObject) -> tuple[float, float] | None:

@@ -6,16 +6,20 @@ up to 0.4 mm of its 0.41 mm play). ``fit_pieces`` splits such pieces until none 
 more than its allowance (``FitConfig``: 30 um, or a tenth of the gap to the other part) where
 the other part can reach (within ``reach_m`` of it, assembled):
 
-- each split cuts a piece in two by a plane through the opening's axis (halving its angular
-  extent, so a round wall is followed by chords) or across the axis (halving its extent along
-  it, for a step in depth), whichever leaves the halves' hulls the smaller volume (the one
-  across by ``AXIAL_CUT_GAIN`` at least): they hold the same material, so the smaller
-  bridges less of the space beside it;
+- each split cuts a piece in two by one of three planes: through the opening's axis (halving
+  its angular extent, so a round wall is followed by chords), across the axis at the part's
+  step nearest the piece's middle (a bore's ceiling, a floor: a concave corner parted in one
+  cut), or across the axis at that middle. The cut taken is the one whose halves stand out
+  least (by ``EXCESS_GAIN``); where they stand out about as much, the one whose halves' hulls
+  are smaller (by ``AXIAL_CUT_GAIN``): they hold the same material, so the smaller bridges
+  less of the space beside it;
 - each half is the hull of the part's material inside that half of the piece (the solid
   clipped to it: the mesh's vertices and edge crossings, the half's edges piercing the mesh,
-  its corners inside the solid), not the half of the hull, so that it stops at the wall;
+  its corners inside the solid), not the half of the hull, so that it stops at the wall. A
+  half with no material, or only a sheet (the faces lying in the cut's plane), is none, and a
+  piece with no material at all is dropped;
 - how far a piece stands out is the largest signed distance, outside the part's closed mesh
-  (Open3D), of its vertices and surface samples near the other part.
+  (Open3D), of its vertices and surface samples (every 0.1 mm) near the other part.
 
 Pieces far from the other part keep their hulls: there they change no contact the insertion
 can make. The part's mesh must be closed (its signed distance needs an inside).
@@ -32,10 +36,19 @@ from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
 SignedDistance = Callable[[NDArray], NDArray]  # (N, 3) points -> (N,) m, > 0 outside
-# A cut across the axis is taken over the cut through it only when its halves' hulls are this
-# much smaller: a straight wall gains nothing from one, and a tie decided by rounding would
-# spend the piece's splits in depth while its hull still spans the hole.
+# A cut is taken over an earlier candidate when its halves stand out less by this share (a
+# bore's ceiling, 00083: the cut at its step parts the corner's bridge, the cuts through the
+# axis shave nothing off it) ...
+EXCESS_GAIN = 0.1
+# ... or, standing out about as much, when their hulls are this much smaller. The cut through
+# the axis comes first: a straight wall gains nothing from a cut across it, and a tie decided
+# by rounding would spend the piece's splits in depth while its hull still spans the hole.
 AXIAL_CUT_GAIN = 0.01
+MIN_THICKNESS_M = 1e-6  # a hull thinner than this (twice its volume over its area) is a sheet
+STEP_COSINE = 0.999  # a face whose normal is this close to the axis is a step across it
+STEP_OFFSET_M = 2e-6  # a cut at a step lies this far off its face (step_heights_m)
+STEP_DIGITS = 7  # step heights to 0.1 um: a flat face's triangles agree on one
+STEP_MARGIN = 0.02  # of a piece's extent: a step this close to an end of it parts nothing
 
 
 @dataclass(frozen=True)
@@ -45,8 +58,8 @@ class FitConfig:
     tolerance_m: float = 3e-5  # how far a piece may stand out of the real surface anywhere
     gap_fraction: float = 0.1  # ... or this share of its gap to the other part, assembled
     reach_m: float = 1.5e-3  # where the other part can reach: the play and a margin
-    max_splits: int = 8  # halvings of one CoACD piece at most (2**8 pieces of it)
-    sample_spacing_m: float = 3e-4  # between a piece's surface samples (its protrusion) ...
+    max_splits: int = 10  # halvings of one CoACD piece at most (2**10 pieces of it)
+    sample_spacing_m: float = 1e-4  # between a piece's surface samples (its protrusion) ...
     max_samples: int = 20_000  # ... but no more than this many a piece
 
     def __post_init__(self) -> None:
@@ -126,14 +139,16 @@ def material_points(triangles: NDArray, cell: trimesh.Trimesh, distance: SignedD
 
 
 def _hull(points: NDArray) -> trimesh.Trimesh | None:
-    """The convex hull of ``points``; None when they span no volume."""
+    """The convex hull of ``points``; None when they span no volume, or a sheet thinner than
+    ``MIN_THICKNESS_M``: the material's faces lying in a cut's plane, which belong to the
+    cell on either side of it (00083's bore left sheets 0.03 um thick that blocked its pin)."""
     if len(points) < 4:
         return None
     try:
         hull = ConvexHull(points)
     except QhullError:
         return None
-    if hull.volume < 1e-15:  # 1 mm^3 is 1e-9 m^3: under a thousandth of that is nothing
+    if hull.volume < 1e-15 or 2.0 * hull.volume / hull.area < MIN_THICKNESS_M:
         return None
     return trimesh.Trimesh(points[hull.vertices], process=False).convex_hull
 
@@ -145,6 +160,7 @@ class _Part:
     triangles: NDArray  # (T, 3, 3) of the part's mesh
     distance: SignedDistance  # to the part's mesh
     gap_to_other: Callable[[NDArray], NDArray]  # (N, 3) -> (N,) m, inf beyond reach_m
+    steps_m: NDArray  # heights along the axis of the part's faces across it
     config: FitConfig
 
     def excess_m(self, piece: trimesh.Trimesh) -> float:
@@ -176,12 +192,24 @@ class _Part:
         return _hull(material_points(self.triangles[near], cell, self.distance))
 
 
-def _cuts(piece: trimesh.Trimesh, origin: NDArray, axis: NDArray) -> list[tuple[NDArray, NDArray]]:
-    """(point, normal) of the two candidate planes for ``piece``: through the axis at the
-    middle of its azimuths, and across the axis at the middle of its extent along it."""
+def _cuts(piece: trimesh.Trimesh, origin: NDArray, axis: NDArray,
+          steps_m: NDArray) -> list[tuple[NDArray, NDArray]]:
+    """(point, normal) of the candidate planes for ``piece``: through the axis at the middle of
+    its azimuths; across the axis at the middle of its extent along it; and across the axis at
+    the part's step (``steps_m``, heights along the axis of its faces across it) nearest that
+    middle, if one lies inside the piece. A step (a bore's ceiling, a shoulder) is where the
+    wall turns a concave corner: a cut there parts the hull that bridges the corner in one
+    split, where halving the extent would spend every split closing in on it (00083)."""
     relative = piece.vertices - origin
     along = relative @ axis
-    cuts = [(origin + 0.5 * (along.min() + along.max()) * axis, axis)]
+    low_m, high_m = along.min(), along.max()
+    middle_m = 0.5 * (low_m + high_m)
+    cuts = [(origin + middle_m * axis, axis)]
+    margin_m = STEP_MARGIN * (high_m - low_m)
+    inside = steps_m[(steps_m > low_m + margin_m) & (steps_m < high_m - margin_m)]
+    if len(inside):  # before the middle, which must then be smaller by the gain to be taken
+        step_m = inside[np.argmin(np.abs(inside - middle_m))]
+        cuts.insert(0, (origin + step_m * axis, axis))
     radial = relative - np.outer(along, axis)
     # azimuths from the piece's own direction, so that they do not wrap at +-pi (a ring
     # around the axis, whose centroid lies on it, from its farthest vertex)
@@ -198,19 +226,57 @@ def _cuts(piece: trimesh.Trimesh, origin: NDArray, axis: NDArray) -> list[tuple[
     return cuts
 
 
+def step_heights_m(mesh: trimesh.Trimesh, origin: NDArray, axis: NDArray) -> NDArray:
+    """Heights along ``axis`` (from ``origin``) of ``mesh``'s faces across it, its steps, each
+    ``STEP_OFFSET_M`` off the face on its empty side: a cut in the face's own plane would
+    leave the face with the cell beyond it, and its hull would bridge the corner again."""
+    cosine = np.asarray(mesh.face_normals) @ axis
+    across = np.abs(cosine) > STEP_COSINE
+    heights_m = (np.asarray(mesh.triangles_center)[across] - origin) @ axis
+    return np.unique(np.round(heights_m + np.sign(cosine[across]) * STEP_OFFSET_M, STEP_DIGITS))
+
+
+@dataclass(frozen=True)
+class _Split:
+    halves: list[trimesh.Trimesh]
+    excess_m: list[float]  # of each half (_Part.excess_m)
+    bridged_m3: float  # the halves' hulls: the material is the same for every cut
+
+    @property
+    def worst_m(self) -> float:
+        return max(self.excess_m)
+
+    def beats(self, other: _Split | None) -> bool:
+        """Whose halves stand out less, by ``EXCESS_GAIN``; otherwise whose hulls bridge less,
+        by ``AXIAL_CUT_GAIN`` (the earlier candidate keeps a tie)."""
+        if other is None:
+            return True
+        if abs(self.worst_m - other.worst_m) > EXCESS_GAIN * max(other.worst_m, 0.0):
+            return self.worst_m < other.worst_m
+        return self.bridged_m3 < (1.0 - AXIAL_CUT_GAIN) * other.bridged_m3
+
+
 def _fit_piece(part: _Part, piece: trimesh.Trimesh, origin: NDArray, axis: NDArray,
-               splits_left: int) -> list[trimesh.Trimesh]:
-    if splits_left == 0 or part.excess_m(piece) <= 0.0:
+               splits_left: int, excess_m: float | None = None) -> list[trimesh.Trimesh]:
+    excess_m = part.excess_m(piece) if excess_m is None else excess_m
+    if splits_left == 0 or excess_m <= 0.0:
         return [piece]
-    best: tuple[float, list[trimesh.Trimesh]] | None = None
-    for point, normal in _cuts(piece, origin, axis):
+    uncut = _Split([piece], [excess_m], piece.volume)
+    best: _Split | None = None
+    for point, normal in _cuts(piece, origin, axis, part.steps_m):
         halves = [h for h in (part.clipped(piece, point, normal),
                               part.clipped(piece, point, -normal)) if h is not None]
-        bridged_m3 = sum(h.volume for h in halves)  # the material is the same for every cut
-        if best is None or bridged_m3 < (1.0 - AXIAL_CUT_GAIN) * best[0]:
-            best = (bridged_m3, halves)
-    assert best is not None
-    return [p for half in best[1] for p in _fit_piece(part, half, origin, axis, splits_left - 1)]
+        if not halves:  # no material in the piece: a hull CoACD left beside the part (00360)
+            return []
+        split = _Split(halves, [part.excess_m(h) for h in halves], sum(h.volume for h in halves))
+        if len(halves) == 1 and not split.beats(uncut):
+            continue  # all the material on one side, and its hull no tighter than the piece
+        if split.beats(best):
+            best = split
+    if best is None:
+        return [piece]
+    return [p for half, half_excess_m in zip(best.halves, best.excess_m, strict=True)
+            for p in _fit_piece(part, half, origin, axis, splits_left - 1, half_excess_m)]
 
 
 def fit_pieces(pieces: list[trimesh.Trimesh], mesh: trimesh.Trimesh, other: trimesh.Trimesh,
@@ -227,8 +293,9 @@ def fit_pieces(pieces: list[trimesh.Trimesh], mesh: trimesh.Trimesh, other: trim
         gap_m, _ = tree.query(points, distance_upper_bound=config.reach_m)
         return gap_m
 
-    part = _Part(np.asarray(mesh.triangles), signed_distance_of(mesh), gap_to_other, config)
     T = np.asarray(T_opening, dtype=float)
     origin, axis = T[:3, 3], T[:3, 2]
+    part = _Part(np.asarray(mesh.triangles), signed_distance_of(mesh), gap_to_other,
+                 step_heights_m(mesh, origin, axis), config)
     return [p for piece in pieces for p in _fit_piece(part, piece, origin, axis,
                                                        config.max_splits)]

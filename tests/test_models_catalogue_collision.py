@@ -238,10 +238,30 @@ def test_a_fit_tighter_than_the_contacts_resolve_is_refused_before_decomposing(
     tight = peg_in_tube(tmp_path, 0.00358)
     monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
     for _ in range(2):
-        with pytest.raises(ValueError, match=r"a 0\.0[12]\d mm fit halfway out, tighter than "
-                                             r"the twin's contacts resolve \(0\.05 mm"):
+        with pytest.raises(ValueError, match=r"a 0\.0[12]\d mm fit (in|[\d.]+ mm out of) "
+                                             r"its seat, tighter than the twin's contacts "
+                                             r"resolve \(0\.05"):
             collision.collision_geometry(tight)
     assert len(list((tmp_path / "cache" / "fit").glob("*.json"))) == 1
+
+
+def test_a_fit_tight_only_in_its_seat_is_refused(tmp_path, monkeypatch):
+    """00062: 0.037 mm of play in its seat, more out of it. A bore 0.02 mm wider than its peg
+    for the last 2 mm of 20, 0.4 mm above: refused, and named in its seat."""
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    plug = trimesh.creation.cylinder(radius=0.0032, height=0.03, sections=64)
+    plug.apply_translation([0.0, 0.0, 0.015])
+    profile = [[0.00322, 0.0], [0.009, 0.0], [0.009, 0.02], [0.0036, 0.02], [0.0036, 0.002],
+               [0.00322, 0.002], [0.00322, 0.0]]  # (radius, height) of a stepped bore
+    socket = trimesh.creation.revolve(np.array(profile), sections=64)
+    plug.export(tmp_path / "plug.obj")
+    socket.export(tmp_path / "socket.obj")
+    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
+    (tmp_path / "stepped.yaml").write_text(yaml.safe_dump(spec))
+    stepped = load_object_file(tmp_path / "stepped.yaml")
+    monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
+    with pytest.raises(ValueError, match=r"a 0\.0[123]\d mm fit in its seat"):
+        collision.collision_geometry(stepped)
 
 
 def test_a_coacd_crash_is_decomposed_again_with_its_preprocessing(tmp_path, monkeypatch):

@@ -109,3 +109,60 @@ def test_half_spaces_come_from_the_faces_and_skip_degenerate_ones() -> None:
     outside = np.array([[0.0011, 0.0, 0.0], [0.0, 0.0, -0.0015]])
     assert (inside @ planes[:, :3].T + planes[:, 3] <= 0).all()
     assert ((outside @ planes[:, :3].T + planes[:, 3]).max(axis=1) > 0).all()
+
+
+def cup(inner_m: float, outer_m: float, ceiling_m: float, height_m: float) -> trimesh.Trimesh:
+    """A closed cup upside down (an inverse assembly's bore) along z: a blind hole from
+    z = 0 up to a flat ceiling."""
+    profile = [[0.0, ceiling_m], [inner_m, ceiling_m], [inner_m, 0.0], [outer_m, 0.0],
+               [outer_m, height_m], [0.0, height_m]]
+    mesh = trimesh.creation.revolve(np.array(profile), sections=32)
+    assert mesh.is_watertight and mesh.volume > 0
+    return mesh
+
+
+def test_steps_lie_off_their_faces_on_the_empty_side() -> None:
+    from estac.models.fitted_pieces import STEP_OFFSET_M, step_heights_m
+
+    steps = step_heights_m(cup(0.005, 0.008, 0.010, 0.013), np.zeros(3), np.array([0, 0, 1.0]))
+    assert steps == pytest.approx([-STEP_OFFSET_M, 0.010 - STEP_OFFSET_M,
+                                   0.013 + STEP_OFFSET_M], abs=1e-7)
+
+
+def test_a_bore_ceiling_is_parted_at_its_step() -> None:
+    """A pin under a bore's flat ceiling: halving the pieces in depth would close in on the
+    ceiling's corner only by the splits (00083: 0.1 mm still out after 8); a cut at the step
+    parts it at once, and the fit is kept everywhere the pin can reach."""
+    bore = cup(HOLE_RADIUS_M, 0.008, 0.010, 0.013)
+    pin = trimesh.creation.cylinder(radius=PEG_RADIUS_M, height=0.010, sections=64)
+    pin.apply_translation([0.0, 0.0, 0.005 - 1e-4])  # its end 0.1 mm under the ceiling
+    config = FitConfig()
+    pieces = fit_pieces([bore.convex_hull], bore, pin, np.eye(4), config)
+
+    assert len(pieces) <= 2**config.max_splits
+    distance = signed_distance_of(bore)
+    points = np.vstack([p.sample(2000, seed=i) for i, p in enumerate(pieces)])
+    gap_m = np.array([np.hypot(points[:, 0], points[:, 1]) - PEG_RADIUS_M,
+                      points[:, 2] - (0.010 - 1e-4)]).max(axis=0)
+    near = gap_m < config.reach_m
+    allowed_m = np.maximum(config.tolerance_m, config.gap_fraction * np.maximum(gap_m, 0.0))
+    assert (distance(points[near]) <= allowed_m[near] + 2e-5).all()
+
+
+def test_a_piece_holding_no_material_is_dropped() -> None:
+    """A hull CoACD left beside the part, in the hole (00360's floor), covers nothing real."""
+    socket = tube(HOLE_RADIUS_M, 0.012, HEIGHT_M)
+    peg = trimesh.creation.cylinder(radius=PEG_RADIUS_M, height=HEIGHT_M, sections=64)
+    peg.apply_translation([0.0, 0.0, HEIGHT_M / 2])
+    stray = trimesh.creation.box([0.0003, 0.0003, 0.002])
+    stray.apply_translation([HOLE_RADIUS_M - 0.0003, 0.0, 0.005])  # in the gap, off the wall
+    assert fit_pieces([stray], socket, peg, np.eye(4)) == []
+
+
+def test_a_sheet_thinner_than_a_micrometre_is_no_piece() -> None:
+    from estac.models.fitted_pieces import MIN_THICKNESS_M, _hull
+
+    square = np.array([[0, 0], [1e-3, 0], [0, 1e-3], [1e-3, 1e-3]], dtype=float)
+    for thickness_m, kept in ((0.1 * MIN_THICKNESS_M, False), (10 * MIN_THICKNESS_M, True)):
+        points = np.vstack([np.c_[square, np.zeros(4)], np.c_[square, np.full(4, thickness_m)]])
+        assert (_hull(points) is not None) == kept
