@@ -204,7 +204,11 @@ class ServingTwin:
                     break
                 fault = pending.pop(0)
                 actions[fault.kind](fault)
-                record = {"fault": fault.kind, "t_s": now_s, "after_first_servo_s": now_s - first_s}
+                # t_s: when the fault is in effect (closing the links waits on the twin's I/O
+                # thread, which may first log commands already received); the schedule is
+                # judged by when it was injected
+                record = {"fault": fault.kind, "t_s": self.controller.time_s(),
+                          "after_first_servo_s": now_s - first_s}
                 if fault.kind == "latency":
                     record["latency_ms"] = fault.latency_ms
                 self.faults_applied.append(record)
