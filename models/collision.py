@@ -34,7 +34,7 @@ from estac.models.fitted_pieces import FitConfig, fit_pieces, halfspaces_of
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "8"  # bump when the fitting, chamfer or repair code changes its output
+GEOMETRY_VERSION = "9"  # bump when the fitting, chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)

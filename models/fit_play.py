@@ -112,6 +112,9 @@ def check_closed(held: trimesh.Trimesh, target: trimesh.Trimesh) -> None:
             raise ValueError(f"the {name} mesh is not closed: its play cannot be measured")
 
 
+BOX_MARGIN_M = 1e-6  # around a mesh's box: beyond float32's rounding of the points
+
+
 def mesh_penetration_of(
     held: trimesh.Trimesh, target: trimesh.Trimesh, samples: int = 20000, seed: int = 0
 ) -> Penetration:
@@ -135,15 +138,20 @@ def mesh_penetration_of(
     held_scene, target_scene = scene(held), scene(target)
     held_points, target_points = points(held, seed), points(target, seed + 1)
 
-    def depth(s, p: NDArray) -> float:  # deepest point of p inside the scene's mesh
-        distance = s.compute_signed_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
-        return max(0.0, -float(distance.min()))
+    def depth(s, bounds: NDArray, p: NDArray) -> float:
+        """Deepest point of ``p`` inside the scene's mesh. A point outside the mesh's box
+        is outside the mesh: only those in the box are cast (the part's far side, the shaft
+        above the socket), which is where the time goes."""
+        in_box = ((p >= bounds[0] - BOX_MARGIN_M) & (p <= bounds[1] + BOX_MARGIN_M)).all(axis=1)
+        if not in_box.any():
+            return 0.0
+        query = o3d.core.Tensor(p[in_box].astype(np.float32))
+        return max(0.0, -float(s.compute_signed_distance(query).numpy().min()))
 
     def penetration(T_moved: NDArray) -> float:
         R, t = T_moved[:3, :3], T_moved[:3, 3]
-        return max(
-            depth(target_scene, held_points @ R.T + t), depth(held_scene, (target_points - t) @ R)
-        )
+        return max(depth(target_scene, target.bounds, held_points @ R.T + t),
+                   depth(held_scene, held.bounds, (target_points - t) @ R))
 
     return penetration
 

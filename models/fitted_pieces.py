@@ -58,7 +58,7 @@ class FitConfig:
     tolerance_m: float = 3e-5  # how far a piece may stand out of the real surface anywhere
     gap_fraction: float = 0.1  # ... or this share of its gap to the other part, assembled
     reach_m: float = 1.5e-3  # where the other part can reach: the play and a margin
-    max_splits: int = 10  # halvings of one CoACD piece at most (2**10 pieces of it)
+    max_splits: int = 8  # halvings of one CoACD piece at most (2**8 pieces of it)
     sample_spacing_m: float = 1e-4  # between a piece's surface samples (its protrusion) ...
     max_samples: int = 20_000  # ... but no more than this many a piece
 
