@@ -189,10 +189,11 @@ def trim_overlaps(
     from estac.models.chamfer import sectors
 
     real = surface_points(target_mesh)
+    held_convex = [_Convex(p) for p in held]  # once: 00444's 1100 held pieces x its target's
     out: list[trimesh.Trimesh] = []
     for piece in target:
         todo = [piece]
-        for h in (_Convex(p) for p in held):
+        for h in held_convex:
             kept: list[trimesh.Trimesh] = []
             for part in todo:
                 trimmed = _trim(part, h, real, margin_m)
