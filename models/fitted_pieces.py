@@ -163,6 +163,10 @@ class _Part:
     steps_m: NDArray  # heights along the axis of the part's faces across it
     config: FitConfig
 
+    def __post_init__(self) -> None:
+        self.triangles_lo = self.triangles.min(axis=1)  # each triangle's box, once
+        self.triangles_hi = self.triangles.max(axis=1)
+
     def excess_m(self, piece: trimesh.Trimesh) -> float:
         """How much further than allowed ``piece`` stands out of the part, where the other
         part can reach (<= 0: it keeps the fit)."""
@@ -187,8 +191,7 @@ class _Part:
         if cell is None:
             return None
         lo, hi = cell.bounds
-        t_lo, t_hi = self.triangles.min(axis=1), self.triangles.max(axis=1)
-        near = ((t_hi >= lo - 1e-9) & (t_lo <= hi + 1e-9)).all(axis=1)
+        near = ((self.triangles_hi >= lo - 1e-9) & (self.triangles_lo <= hi + 1e-9)).all(axis=1)
         return _hull(material_points(self.triangles[near], cell, self.distance))
 
 
