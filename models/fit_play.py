@@ -242,19 +242,21 @@ def pieces_penetration_of(geometry: CollisionGeometry) -> Penetration:
     model = spec.compile()
     data = mujoco.MjData(model)
     n_target = len(geometry.target)
-    pairs = [(h, t) for h in range(n_target, model.ngeom) for t in range(n_target)]
+    held_ids, target_ids = (ids.ravel() for ids in np.meshgrid(
+        np.arange(n_target, model.ngeom), np.arange(n_target), indexing="ij"))
     reach_m = 1e-3  # pairs farther apart than this cannot overlap at the slides asked for
+    bound_m = model.geom_rbound[held_ids] + model.geom_rbound[target_ids] + reach_m
 
     def penetration(T_moved: NDArray) -> float:
         data.mocap_pos[0] = T_moved[:3, 3]
         mujoco.mju_mat2Quat(data.mocap_quat[0], np.ascontiguousarray(T_moved[:3, :3]).ravel())
         mujoco.mj_kinematics(model, data)
+        # the pairs whose bounding spheres are within reach, all at once (00444: a million)
+        gap_m = np.linalg.norm(data.geom_xpos[held_ids] - data.geom_xpos[target_ids], axis=1)
+        near = np.flatnonzero(gap_m <= bound_m)
         deepest = 0.0
-        for h, t in pairs:
-            gap = np.linalg.norm(data.geom_xpos[h] - data.geom_xpos[t])
-            if gap > model.geom_rbound[h] + model.geom_rbound[t] + reach_m:
-                continue
-            distance = mujoco.mj_geomDistance(model, data, h, t, reach_m, None)
+        for h, t in zip(held_ids[near], target_ids[near], strict=True):
+            distance = mujoco.mj_geomDistance(model, data, int(h), int(t), reach_m, None)
             deepest = max(deepest, -distance)
         return deepest
 
