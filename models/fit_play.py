@@ -170,8 +170,8 @@ RESOLVED_PLAY_LIFT_FRACTIONS = LIFT_FRACTIONS
 
 def check_resolved_fit(obj: InsertionObject) -> None:
     """Refuse (``ValueError``) a fit with less play, at some lift from the seat out, than the
-    twin's contacts resolve. The play (a few seconds to measure) is cached by the meshes'
-    hashes and the lifts."""
+    twin's contacts resolve, and one whose meshes overlap at a lift out of the seat. The play
+    (a few seconds to measure) is cached by the meshes' hashes and the lifts."""
     import json
 
     from estac.models.assets import user_cache_dir
@@ -184,17 +184,27 @@ def check_resolved_fit(obj: InsertionObject) -> None:
     try:
         cached = json.loads(path.read_text())
         play_m, lift_m = float(cached["least_play_m"]), float(cached["at_lift_m"])
+        stuck_m = cached["interfering_lift_m"]
     except (OSError, ValueError, KeyError):
         penetration = mesh_penetration_of(obj.held_mesh, obj.target_mesh, ADMIT_SAMPLES)
         directions_rad = np.arange(DIRECTIONS) * 2 * np.pi / DIRECTIONS
         play = lateral_play_m(penetration, obj.T_target_opening, lifts_m, directions_rad)
-        # a lift where the parts interfere unslid (all NaN) is first_interference's refusal
+        # a lift where the parts interfere unslid is all NaN: the seat may be a press fit,
+        # a lift out of it may not (00726's meshes overlap by 7 mm at every lift)
+        stuck = [float(lift) for lift, row in zip(lifts_m, play, strict=True)
+                 if lift > 0 and np.isnan(row).all()]
+        stuck_m = stuck[0] if stuck else None
         least_m = np.where(np.isnan(play), np.inf, play).min(axis=1)
         play_m, lift_m = float(least_m.min()), float(lifts_m[np.argmin(least_m)])
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_suffix(".tmp")
-        partial.write_text(json.dumps({"least_play_m": play_m, "at_lift_m": lift_m}))
+        partial.write_text(json.dumps({"least_play_m": play_m, "at_lift_m": lift_m,
+                                       "interfering_lift_m": stuck_m}))
         partial.replace(path)
+    if stuck_m is not None:
+        raise ValueError(
+            f"{obj.object_id}: the socket does not admit the plug: {stuck_m * 1e3:.1f} mm out "
+            f"of its seat the meshes still overlap by more than {INTERFERENCE_M * 1e3:.1f} mm")
     if play_m < MIN_RESOLVED_PLAY_M:
         where = f"{lift_m * 1e3:.1f} mm out of its seat" if lift_m > 0 else "in its seat"
         raise ValueError(

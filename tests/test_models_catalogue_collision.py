@@ -264,6 +264,20 @@ def test_a_fit_tight_only_in_its_seat_is_refused(tmp_path, monkeypatch):
         collision.collision_geometry(stepped)
 
 
+def test_a_socket_that_does_not_admit_its_plug_is_refused_before_decomposing(
+        tmp_path, monkeypatch):
+    """00726: its meshes overlap by 7 mm at every lift, so no play can be kept. A solid block
+    for the socket: refused, named, and nothing decomposed."""
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    block = trimesh.creation.box(extents=[0.018, 0.018, 0.02])
+    block.apply_translation([0.0, 0.0, 0.01])
+    solid = replace(peg_in_tube(tmp_path, 0.0032), target_mesh=block)
+    monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
+    with pytest.raises(ValueError, match=r"does not admit the plug: [\d.]+ mm out of its seat "
+                                         r"the meshes still overlap"):
+        collision.collision_geometry(solid)
+
+
 def test_a_coacd_crash_is_decomposed_again_with_its_preprocessing(tmp_path, monkeypatch):
     """00426's socket segfaults CoACD without preprocessing; the retry with "auto" is cached
     under the asked parameters, and a second crash is the caller's."""
