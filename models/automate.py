@@ -4,7 +4,8 @@ The meshes give no opening frame, depth or grasp, so they are measured from the 
 - axis: the centroid (x, y) of the held part's surface lying within ``INTERFACE_M`` of the
   target's, i.e. of the fitting walls (a shaft in its hole, a bore around its post);
 - tip: the held part's lowest point; inverse (the held part carries the bore) when the axis
-  line above the tip runs mostly outside the held part;
+  line above the tip runs mostly outside the held part and its fitting walls lie mostly
+  outside the target's (a hollow plug, 00175's tube, leaves the axis empty too);
 - mouth: the highest target surface within the held part's footprint (plus 1 mm) of the
   axis: the socket's face around the hole, or the top of the post for an inverse assembly.
 For the paper's five ids this gives depths 1.2-1.9 mm below AutoMate's disassembly distances,
@@ -112,7 +113,8 @@ def object_from_meshes(
             depth_m = published_depth_m
         if depth_m <= 0:
             raise ValueError(f"{object_id}: no target material above the held part's tip")
-    inverse = material_fraction(held, axis_xy, tip_z, tip_z + depth_m) < 0.5
+    inverse = (material_fraction(held, axis_xy, tip_z, tip_z + depth_m) < 0.5
+               and walls_outside_fraction(held_pts, target_pts, axis_xy, tip_z, depth_m) >= 0.5)
     log.debug("%s: axis %s, depth %.2f mm, inverse %s", object_id, axis_xy, depth_m * 1e3, inverse)
     return InsertionObject(
         object_id=object_id,
@@ -178,6 +180,22 @@ def vertical_crossings(mesh: trimesh.Trimesh, xy: NDArray) -> NDArray:
     )
     weights = np.stack([w_a, w_b, w_c], axis=1)[inside] / area[inside, None]
     return np.sort(np.einsum("ij,ij->i", weights, tri[inside][:, :, 2]))
+
+
+def walls_outside_fraction(held_pts: NDArray, target_pts: NDArray, axis_xy: NDArray,
+                           tip_z: float, depth_m: float) -> float:
+    """Share of the held part's fitting walls (its surface within ``INTERFACE_M`` of the
+    target's, over the depth) farther from the axis than the target surface nearest them:
+    about 1 for a bore around a post, 0 for a plug in a hole, hollow or not. 1 where no wall
+    is found (the axis line alone decides)."""
+    inserted = held_pts[(held_pts[:, 2] > tip_z) & (held_pts[:, 2] < tip_z + depth_m)]
+    distance, nearest = cKDTree(target_pts).query(inserted, distance_upper_bound=INTERFACE_M)
+    wall = np.isfinite(distance)
+    if not wall.any():
+        return 1.0
+    r_held = np.linalg.norm(inserted[wall, :2] - axis_xy, axis=1)
+    r_target = np.linalg.norm(target_pts[nearest[wall], :2] - axis_xy, axis=1)
+    return float(np.mean(r_held > r_target))
 
 
 def material_fraction(mesh: trimesh.Trimesh, xy: NDArray, z0: float, z1: float) -> float:

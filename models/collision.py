@@ -7,7 +7,8 @@ off; 24-35 s per assembly), cached on disk in the user cache dir keyed by mesh h
 parameters. The pieces of the part with the opening are then split back to its wall where they
 bridge it (``estac.models.fitted_pieces``: CoACD alone kept 2-88% of the paper's five fits'
 play), and the chamfer is cut into the pieces (models.chamfer); that result is cached as well,
-keyed by the fitting and the chamfer too.
+keyed by the fitting, the chamfer and the catalogue's opening frame, depth and inverse flag
+(the fitting's axis and the chamfer's edges).
 
 ``check_clearance`` judges pieces with numpy alone: the assembled held part must not penetrate
 the target, nor a lock's pins lifted as its bitting holds them, beyond a tolerance; the held
@@ -29,12 +30,12 @@ from numpy.typing import NDArray
 from estac.core.isolated import ChildProcessCrashed, call_isolated
 from estac.models.assets import user_cache_dir
 from estac.models.catalogue import InsertionObject
-from estac.models.fitted_pieces import FitConfig, fit_pieces, halfspaces_of
+from estac.models.fitted_pieces import FitConfig, fit_pieces, halfspaces_of, is_sheet
 
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = "1"  # bump when the decomposition changes its output
-GEOMETRY_VERSION = "9"  # bump when the fitting, chamfer or repair code changes its output
+GEOMETRY_VERSION = "10"  # bump when the fitting, chamfer or repair code changes its output
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ def collision_geometry(
         asdict(params),
         asdict(FitConfig()) if fitted else "unfitted",
         obj.chamfer_mm,
+        # the fitting's axis and the chamfer's edges come from these (the catalogue's code)
+        np.round(obj.T_target_opening, 9).tolist(), round(obj.depth_m, 9), obj.inverse,
     )
     hit = (cache / f"{key}.npz").is_file()
 
@@ -137,7 +140,10 @@ def decompose(
     CoACD segfaults on some closed meshes without its manifold preprocessing (00426's
     socket, at any seed or threshold). Such a part is decomposed again with the
     preprocessing CoACD chooses ("auto"), which inflates the pieces; the fitting cuts them
-    back to the wall, and the play survey measures what is kept."""
+    back to the wall, and the play survey measures what is kept.
+
+    CoACD leaves flat hulls on some parts' planar faces (01092's socket: 292 of 1513); they
+    are dropped (``is_sheet``): they hold no material, and MuJoCo refuses to compile them."""
     path = cache / f"coacd-{_key(mesh_hash(mesh), asdict(params))}.npz"
 
     def run(run_params: CoacdParams) -> list[NDArray]:
@@ -156,7 +162,7 @@ def decompose(
             hulls = run(replace(params, preprocess_mode="auto"))
         return [trimesh.convex.convex_hull(points) for points in hulls]
 
-    return _cached(path, compute)
+    return [p for p in _cached(path, compute) if not is_sheet(p.volume, p.area)]
 
 
 def _coacd_hull_points(vertices: NDArray, faces: NDArray, params: CoacdParams) -> list[NDArray]:

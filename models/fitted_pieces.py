@@ -3,13 +3,15 @@
 A convex decomposition (CoACD) covers each part with hulls, and a hull spanning a concave
 stretch of a hole's wall stands out of the real surface into the clearance (00320's socket by
 up to 0.4 mm of its 0.41 mm play). ``fit_pieces`` splits such pieces until none stands out by
-more than its allowance (``FitConfig``: 30 um, or a tenth of the gap to the other part) where
+more than its allowance (``FitConfig``: 10 um, or a tenth of the gap to the other part) where
 the other part can reach (within ``reach_m`` of it, assembled):
 
-- each split cuts a piece in two by one of three planes: through the opening's axis (halving
+- each split cuts a piece in two by one of four planes: through the opening's axis (halving
   its angular extent, so a round wall is followed by chords), across the axis at the part's
   step nearest the piece's middle (a bore's ceiling, a floor: a concave corner parted in one
-  cut), or across the axis at that middle. The cut taken is the one whose halves stand out
+  cut), across the axis at that middle, or along the axis halving the piece's distance from
+  it (a hole beside the axis, 00143's second pin: the cuts through the axis keep its near and
+  far walls in one piece, whose hull fills it). The cut taken is the one whose halves stand out
   least (by ``EXCESS_GAIN``); where they stand out about as much, the one whose halves' hulls
   are smaller (by ``AXIAL_CUT_GAIN``): they hold the same material, so the smaller bridges
   less of the space beside it;
@@ -55,7 +57,7 @@ STEP_MARGIN = 0.02  # of a piece's extent: a step this close to an end of it par
 class FitConfig:
     """How closely the pieces follow the part (values and reasons: docs/simulation.md)."""
 
-    tolerance_m: float = 3e-5  # how far a piece may stand out of the real surface anywhere
+    tolerance_m: float = 1e-5  # how far a piece may stand out of the real surface anywhere
     gap_fraction: float = 0.1  # ... or this share of its gap to the other part, assembled
     reach_m: float = 1.5e-3  # where the other part can reach: the play and a margin
     max_splits: int = 8  # halvings of one CoACD piece at most (2**8 pieces of it)
@@ -138,6 +140,13 @@ def material_points(triangles: NDArray, cell: trimesh.Trimesh, distance: SignedD
     return np.vstack(points)
 
 
+def is_sheet(volume_m3: float, area_m2: float) -> bool:
+    """Whether a convex piece of this volume and area is a sheet: no volume, or thinner than
+    ``MIN_THICKNESS_M`` (twice its volume over its area). It holds no material to collide,
+    and MuJoCo refuses a flat one as a mesh geom."""
+    return volume_m3 < 1e-15 or 2.0 * volume_m3 / area_m2 < MIN_THICKNESS_M
+
+
 def _hull(points: NDArray) -> trimesh.Trimesh | None:
     """The convex hull of ``points``; None when they span no volume, or a sheet thinner than
     ``MIN_THICKNESS_M``: the material's faces lying in a cut's plane, which belong to the
@@ -148,7 +157,7 @@ def _hull(points: NDArray) -> trimesh.Trimesh | None:
         hull = ConvexHull(points)
     except QhullError:
         return None
-    if hull.volume < 1e-15 or 2.0 * hull.volume / hull.area < MIN_THICKNESS_M:
+    if is_sheet(hull.volume, hull.area):
         return None
     return trimesh.Trimesh(points[hull.vertices], process=False).convex_hull
 
@@ -198,9 +207,11 @@ class _Part:
 def _cuts(piece: trimesh.Trimesh, origin: NDArray, axis: NDArray,
           steps_m: NDArray) -> list[tuple[NDArray, NDArray]]:
     """(point, normal) of the candidate planes for ``piece``: through the axis at the middle of
-    its azimuths; across the axis at the middle of its extent along it; and across the axis at
+    its azimuths; across the axis at the middle of its extent along it; across the axis at
     the part's step (``steps_m``, heights along the axis of its faces across it) nearest that
-    middle, if one lies inside the piece. A step (a bore's ceiling, a shoulder) is where the
+    middle, if one lies inside the piece; and along the axis, square to the middle azimuth, at
+    the middle of the piece's distance from the axis that way (last: it must do better than
+    the others by the gains to be taken). A step (a bore's ceiling, a shoulder) is where the
     wall turns a concave corner: a cut there parts the hull that bridges the corner in one
     split, where halving the extent would spend every split closing in on it (00083)."""
     relative = piece.vertices - origin
@@ -226,6 +237,8 @@ def _cuts(piece: trimesh.Trimesh, origin: NDArray, axis: NDArray,
         middle = 0.5 * (azimuth.min() + azimuth.max())
         direction = np.cos(middle) * e1 + np.sin(middle) * e2
         cuts.insert(0, (origin, np.cross(axis, direction)))  # a plane holding axis, direction
+        out_m = radial @ direction  # the near and far walls of a hole beside the axis
+        cuts.append((origin + 0.5 * (out_m.min() + out_m.max()) * direction, direction))
     return cuts
 
 

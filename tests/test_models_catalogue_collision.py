@@ -307,3 +307,16 @@ def test_a_coacd_crash_is_decomposed_again_with_its_preprocessing(tmp_path, monk
         collision.decompose(box.copy().apply_scale(2.0), collision.CoacdParams(), tmp_path,
                             "a cube")
     assert modes[2:] == ["off", "auto"]  # one retry, then the crash is the caller's
+
+
+def test_flat_hulls_from_coacd_are_dropped(tmp_path, monkeypatch):
+    """CoACD left 292 flat hulls on 01092's socket's planar faces; MuJoCo refuses to compile
+    one ("coplanar vertices"), and none holds material."""
+    box = trimesh.creation.box(extents=(0.01, 0.01, 0.01))
+    square = np.array([[0, 0, 0], [0.001, 0, 0], [0, 0.001, 0], [0.001, 0.001, 0]], dtype=float)
+    monkeypatch.setattr(collision, "call_isolated",
+                        lambda fn, vertices, faces, params, *, what: [np.asarray(vertices), square])
+    pieces = collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")
+    assert len(pieces) == 1 and pieces[0].volume == pytest.approx(1e-6)
+    pieces = collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")  # cached
+    assert len(pieces) == 1

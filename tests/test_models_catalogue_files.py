@@ -46,6 +46,26 @@ def test_user_object_file_loads(tmp_path):
     assert obj.grasp is not None and obj.grasp.grip_width_m == pytest.approx(0.0064, abs=2e-4)
 
 
+def test_a_hollow_plug_is_no_bore_and_a_sleeve_is(tmp_path):
+    """The axis line misses a hollow plug as it misses a bore (00175's and 00210's tubes
+    were taken for bores, and their chamfer was looked for on a post they lack); the fitting
+    walls tell them apart: a plug's lie inside the target's, a sleeve's outside."""
+    def tube(r_min: float, r_max: float, height: float, base: float) -> trimesh.Trimesh:
+        mesh = trimesh.creation.annulus(r_min=r_min, r_max=r_max, height=height)
+        return mesh.apply_translation([0.0, 0.0, base + height / 2])
+
+    hollow_plug = tube(0.002, 0.0032, 0.03, 0.0)
+    socket = tube(0.0035, 0.01, 0.02, 0.0)
+    post = trimesh.creation.cylinder(radius=0.0032, height=0.02)
+    post.apply_translation([0.0, 0.0, 0.01])
+    sleeve = tube(0.0035, 0.006, 0.03, 0.0)
+    for held, target, inverse in ((hollow_plug, socket, False), (sleeve, post, True)):
+        held.export(tmp_path / "plug.obj")
+        target.export(tmp_path / "socket.obj")
+        spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
+        assert load_object_file(write_spec(tmp_path, spec)).inverse == inverse
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [

@@ -73,6 +73,27 @@ def test_a_filled_hole_is_split_back_to_its_wall() -> None:
     assert covered.all()
 
 
+def test_a_hole_beside_the_axis_is_split_back_to_its_wall() -> None:
+    """A pin 10 mm off the opening's axis (00143, 01053: two pins, the axis between them):
+    cuts through the axis keep the hole's near and far walls in one hull, which fills it;
+    the cut along the axis parts them."""
+    offset_m = 0.010
+    socket = tube(0.002, 0.004, 0.010)
+    socket.apply_translation([offset_m, 0.0, 0.0])
+    pin = trimesh.creation.cylinder(radius=0.0017, height=0.010, sections=64)
+    pin.apply_translation([offset_m, 0.0, 0.005])
+    config = FitConfig()
+    pieces = fit_pieces([socket.convex_hull], socket, pin, np.eye(4), config)
+
+    pin_axis = np.c_[np.full(50, offset_m), np.zeros(50), np.linspace(0.0, 0.010, 50)]
+    assert not any(_inside(p, pin_axis).any() for p in pieces)
+    points = np.vstack([p.sample(2000, seed=i) for i, p in enumerate(pieces)])
+    gap_m = np.hypot(points[:, 0] - offset_m, points[:, 1]) - 0.0017
+    near = gap_m < config.reach_m
+    allowed_m = np.maximum(config.tolerance_m, config.gap_fraction * gap_m)
+    assert (signed_distance_of(socket)(points[near]) <= allowed_m[near] + 2e-5).all()
+
+
 def test_pieces_far_from_the_other_part_keep_their_hulls() -> None:
     socket = tube(HOLE_RADIUS_M, 0.012, HEIGHT_M)
     far_peg = trimesh.creation.box([0.002] * 3)
