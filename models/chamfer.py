@@ -145,7 +145,8 @@ def mesh_edges(obj: InsertionObject) -> tuple[RoundEdge, RoundEdge]:
     """(target edge, held edge) that the chamfer goes on, measured from the meshes.
 
     Plug into hole: the top of the hole's fitting wall (the target surface within
-    INTERFACE_M of the plug, below the mouth), and the plug's tip. Inverse: the top of the post
+    INTERFACE_M of the plug, below the mouth, no wider than the tip; or at any radius where
+    none is, for a tip narrower than the fit), and the plug's tip. Inverse: the top of the post
     (the mouth), and the rim of the bore at the held part's bottom.
     """
     axis = np.asarray(obj.T_target_opening)[:2, 3]
@@ -166,7 +167,11 @@ def mesh_edges(obj: InsertionObject) -> tuple[RoundEdge, RoundEdge]:
         )
     tip_r = float(r_held[tip_slice].max())
     distance, _ = cKDTree(held_pts).query(target_pts, distance_upper_bound=INTERFACE_M)
-    wall = np.isfinite(distance) & (r_target < tip_r + INTERFACE_M) & (target_pts[:, 2] > tip_z)
+    near = np.isfinite(distance) & (target_pts[:, 2] > tip_z)
+    wall = near & (r_target < tip_r + INTERFACE_M)
+    if not wall.any():  # a tip narrower than the fit (00345's and 00700's pins): the walls
+        # the plug touches up to the mouth
+        wall = near & (target_pts[:, 2] <= tip_z + obj.depth_m)
     if not wall.any():
         raise ValueError(f"{obj.object_id}: cannot find the hole's wall for the chamfer")
     wall_top = float(target_pts[wall, 2].max())

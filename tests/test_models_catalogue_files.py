@@ -218,3 +218,24 @@ def test_parametric_peg_in_hole_from_file(tmp_path):
         load_object_file(write_spec(tmp_path, shallow))
     with pytest.raises(ValueError, match=r"missing field.*hole_diameter_mm"):
         load_object_file(write_spec(tmp_path, {"peg_diameter_mm": 8.0, "depth_mm": 15}))
+
+
+def test_the_chamfer_finds_the_hole_of_a_plug_with_a_narrow_tip(tmp_path):
+    """00345's and 00700's plugs end in a pin far narrower than the fit: the hole's wall is
+    not within the tip's radius, and the chamfer's edge was not found."""
+    from estac.models.chamfer import mesh_edges
+
+    shaft = trimesh.creation.cylinder(radius=0.004, height=0.028)
+    shaft.apply_translation([0.0, 0.0, 0.016])  # from z = 2 mm up
+    pin = trimesh.creation.cylinder(radius=0.001, height=0.0021)
+    pin.apply_translation([0.0, 0.0, 0.00105])  # the tip at z = 0, into the shaft
+    plug = trimesh.util.concatenate([shaft, pin])  # two closed solids, overlapping
+    socket = trimesh.creation.annulus(r_min=0.0043, r_max=0.01, height=0.02)
+    socket.apply_translation([0.0, 0.0, 0.01])
+    plug.export(tmp_path / "plug.obj")
+    socket.export(tmp_path / "socket.obj")
+    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 20.0}
+    target_edge, held_edge = mesh_edges(load_object_file(write_spec(tmp_path, spec)))
+    assert target_edge.hole and target_edge.z_m == pytest.approx(0.02, abs=2e-4)
+    assert target_edge.radius_m == pytest.approx(0.0043, abs=1e-4)
+    assert held_edge.radius_m == pytest.approx(0.001, abs=1e-4)
