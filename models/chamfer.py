@@ -147,7 +147,8 @@ def mesh_edges(obj: InsertionObject) -> tuple[RoundEdge, RoundEdge]:
     Plug into hole: the top of the hole's fitting wall (the target surface within
     INTERFACE_M of the plug, below the mouth, no wider than the tip; or at any radius where
     none is, for a tip narrower than the fit), and the plug's tip. Inverse: the top of the post
-    (the mouth), and the rim of the bore at the held part's bottom.
+    (the mouth; or the top of the walls the bore touches, where the mouth lies outside the
+    bore), and the rim of the bore at the held part's bottom.
     """
     axis = np.asarray(obj.T_target_opening)[:2, 3]
     tip_z = float(obj.T_target_tip[2, 3])
@@ -156,17 +157,24 @@ def mesh_edges(obj: InsertionObject) -> tuple[RoundEdge, RoundEdge]:
     r_target = np.linalg.norm(target_pts[:, :2] - axis, axis=1)
     tip_slice = (held_pts[:, 2] > tip_z + SLICE_M / 4) & (held_pts[:, 2] < tip_z + SLICE_M * 2)
     axis_xy = (float(axis[0]), float(axis[1]))
+    distance, _ = cKDTree(held_pts).query(target_pts, distance_upper_bound=INTERFACE_M)
     if obj.inverse:
         mouth_z = float(obj.T_target_opening[2, 3])
         bore_r = float(r_held[tip_slice].min())
         top = (target_pts[:, 2] > mouth_z - SLICE_M) & (r_target < bore_r)
+        if not top.any():  # the mouth is a surface outside the bore (00703): the post's top
+            # is the highest of the walls the bore touches
+            post = np.isfinite(distance) & (r_target < bore_r)
+            if not post.any():
+                raise ValueError(f"{obj.object_id}: cannot find the post's top for the chamfer")
+            mouth_z = float(target_pts[post, 2].max())
+            top = post & (target_pts[:, 2] > mouth_z - SLICE_M)
         post_r = float(r_target[top].max())
         return (
             RoundEdge(axis_xy, mouth_z, post_r, hole=False, up=True),
             RoundEdge(axis_xy, tip_z, bore_r, hole=True, up=False),
         )
     tip_r = float(r_held[tip_slice].max())
-    distance, _ = cKDTree(held_pts).query(target_pts, distance_upper_bound=INTERFACE_M)
     near = np.isfinite(distance) & (target_pts[:, 2] > tip_z)
     wall = near & (r_target < tip_r + INTERFACE_M)
     if not wall.any():  # a tip narrower than the fit (00345's and 00700's pins): the walls

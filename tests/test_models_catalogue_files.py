@@ -239,3 +239,22 @@ def test_the_chamfer_finds_the_hole_of_a_plug_with_a_narrow_tip(tmp_path):
     assert target_edge.hole and target_edge.z_m == pytest.approx(0.02, abs=2e-4)
     assert target_edge.radius_m == pytest.approx(0.0043, abs=1e-4)
     assert held_edge.radius_m == pytest.approx(0.001, abs=1e-4)
+
+
+def test_the_chamfer_finds_a_post_below_the_mouth(tmp_path):
+    """00703's mouth, the highest target surface near the axis, lies outside its bore: the
+    post's top is then the top of the walls the bore touches."""
+    from estac.models.chamfer import mesh_edges
+
+    sleeve = trimesh.creation.annulus(r_min=0.0035, r_max=0.006, height=0.03)
+    sleeve.apply_translation([0.0, 0.0, 0.015])
+    post = trimesh.creation.cylinder(radius=0.0032, height=0.02)
+    post.apply_translation([0.0, 0.0, 0.01])
+    sleeve.export(tmp_path / "plug.obj")
+    post.export(tmp_path / "socket.obj")
+    spec = {"plug_mesh": "plug.obj", "socket_mesh": "socket.obj", "depth_mm": 22.0}
+    obj = load_object_file(write_spec(tmp_path, spec))
+    assert obj.inverse
+    target_edge, _ = mesh_edges(obj)
+    assert not target_edge.hole and target_edge.z_m == pytest.approx(0.02, abs=2e-4)
+    assert target_edge.radius_m == pytest.approx(0.0032, abs=1e-4)
