@@ -143,7 +143,11 @@ def decompose(
     back to the wall, and the play survey measures what is kept.
 
     CoACD leaves flat hulls on some parts' planar faces (01092's socket: 292 of 1513); they
-    are dropped (``is_sheet``): they hold no material, and MuJoCo refuses to compile them."""
+    are dropped (``is_sheet``): they hold no material, and MuJoCo refuses to compile them.
+
+    CoACD's tree search without preprocessing does not end on a mesh with pinched vertices
+    (00480's socket: not done after 33 min, the one such part of the 200 AutoMate parts; with
+    "auto", 81 s). Such a mesh goes to "auto" at once."""
     path = cache / f"coacd-{_key(mesh_hash(mesh), asdict(params))}.npz"
 
     def run(run_params: CoacdParams) -> list[NDArray]:
@@ -153,16 +157,32 @@ def decompose(
 
     def compute() -> list[trimesh.Trimesh]:
         log.info("CoACD decomposition of %s, %d faces (tens of seconds)", part, len(mesh.faces))
-        try:
-            hulls = run(params)
-        except ChildProcessCrashed as exc:
-            if params.preprocess_mode != "off":
-                raise
-            log.warning("%s; again with CoACD's manifold preprocessing", exc)
+        pinched = pinched_vertices(mesh) if params.preprocess_mode == "off" else 0
+        if pinched:
+            log.warning("%s has %d pinched vertices: CoACD with its manifold preprocessing",
+                        part, pinched)
             hulls = run(replace(params, preprocess_mode="auto"))
+        else:
+            try:
+                hulls = run(params)
+            except ChildProcessCrashed as exc:
+                if params.preprocess_mode != "off":
+                    raise
+                log.warning("%s; again with CoACD's manifold preprocessing", exc)
+                hulls = run(replace(params, preprocess_mode="auto"))
         return [trimesh.convex.convex_hull(points) for points in hulls]
 
     return [p for p in _cached(path, compute) if not is_sheet(p.volume, p.area)]
+
+
+def pinched_vertices(mesh: trimesh.Trimesh) -> int:
+    """How many vertices of ``mesh`` join faces that share no edge around them (Open3D's
+    non-manifold vertices): two solids touching at a point, or a surface folded onto itself."""
+    import open3d as o3d
+
+    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices)),
+                                       o3d.utility.Vector3iVector(np.asarray(mesh.faces)))
+    return len(legacy.get_non_manifold_vertices())
 
 
 def _coacd_hull_points(vertices: NDArray, faces: NDArray, params: CoacdParams) -> list[NDArray]:

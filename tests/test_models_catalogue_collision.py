@@ -320,3 +320,22 @@ def test_flat_hulls_from_coacd_are_dropped(tmp_path, monkeypatch):
     assert len(pieces) == 1 and pieces[0].volume == pytest.approx(1e-6)
     pieces = collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")  # cached
     assert len(pieces) == 1
+
+
+def test_a_mesh_with_pinched_vertices_is_decomposed_with_preprocessing(tmp_path, monkeypatch):
+    """CoACD's search without preprocessing did not end on 00480's socket, whose surface
+    meets itself at vertices; such a mesh goes to "auto" at once, a closed box does not."""
+    modes = []
+
+    def recording(fn, vertices, faces, params, *, what):
+        modes.append(params.preprocess_mode)
+        return [np.asarray(vertices)]
+
+    monkeypatch.setattr(collision, "call_isolated", recording)
+    box = trimesh.creation.box(extents=(0.01, 0.01, 0.01))
+    touching = trimesh.util.concatenate([box, box.copy().apply_translation(0.01 * np.ones(3))])
+    touching.merge_vertices()  # the two boxes now share the one corner vertex
+    assert collision.pinched_vertices(touching) == 1 and collision.pinched_vertices(box) == 0
+    collision.decompose(touching, collision.CoacdParams(), tmp_path, "two boxes")
+    collision.decompose(box, collision.CoacdParams(), tmp_path, "a box")
+    assert modes == ["auto", "off"]
