@@ -32,6 +32,7 @@ from estac.models.catalogue import (
     GEL_HALF_SIZE_M,
     Grasp,
     InsertionObject,
+    Refused,
     Symmetry,
     load_mesh_m,
     opening_frame,
@@ -112,7 +113,7 @@ def object_from_meshes(
             )
             depth_m = published_depth_m
         if depth_m <= 0:
-            raise ValueError(f"{object_id}: no target material above the held part's tip")
+            raise Refused(f"{object_id}: no target material above the held part's tip")
     inverse = (material_fraction(held, axis_xy, tip_z, tip_z + depth_m) < 0.5
                and walls_outside_fraction(held_pts, target_pts, axis_xy, tip_z, depth_m) >= 0.5)
     log.debug("%s: axis %s, depth %.2f mm, inverse %s", object_id, axis_xy, depth_m * 1e3, inverse)
@@ -145,7 +146,7 @@ def interface_axis_xy(held_pts: NDArray, target_pts: NDArray) -> NDArray:
         near = held_pts[np.isfinite(distance)]
         if len(near) >= 50:
             return near[:, :2].mean(axis=0)
-    raise ValueError("the held part does not touch the target in the assembled pose")
+    raise Refused("the held part does not touch the target in the assembled pose")
 
 
 def mouth_z(held_pts: NDArray, target_pts: NDArray, axis_xy: NDArray) -> float:
@@ -227,7 +228,7 @@ def grasp_near_top(held_pts: NDArray, axis_xy: NDArray) -> Grasp:
         if len(patch) and (best is None or np.ptp(patch[:, normal_axis]) < best[0]):
             best = (float(np.ptp(patch[:, normal_axis])), normal_axis, patch)
     if best is None:
-        raise ValueError("no held part surface where the pads would grip")
+        raise Refused("no held part surface where the pads would grip")
     width, normal_axis, patch = best
     centre = np.array([axis_xy[0], axis_xy[1], z_pad])
     centre[normal_axis] = 0.5 * (patch[:, normal_axis].min() + patch[:, normal_axis].max())

@@ -50,6 +50,14 @@ GEL_HALF_SIZE_M = (0.009, 0.0075)  # GelSight Mini gel patch half extents (pad x
 TIP_SLACK_M = 1e-6  # the held mesh's tip vertices sit on the tip plane up to rounding
 
 
+class Refused(ValueError):
+    """An object the twin cannot model faithfully, turned down with the reason: a mesh that
+    cannot be read or closed, geometry the catalogue cannot interpret, a socket that does not
+    admit its plug, a fit tighter than the contacts resolve. A ``ValueError``, so every command
+    prints it in one line; the play survey counts it apart from other errors, which are
+    faults."""
+
+
 class ChamferError(ValueError):
     """A chamfer an object cannot take; ``str()`` names ``chamfer_mm``, ``detail`` is the rest,
     for callers that name it otherwise (``--chamfer-mm``)."""
@@ -402,7 +410,7 @@ def _check_admits(obj: InsertionObject, path: Path) -> None:
     found = first_interference(obj)
     if found is not None:
         lift_m, overlap_m = found
-        raise ValueError(
+        raise Refused(
             f"{path}: the socket does not admit the plug: {lift_m * 1e3:.1f} mm out of the "
             f"assembled pose the plug is still {overlap_m * 1e3:.2f} mm inside the socket "
             "(is there a hole, and are both meshes in the assembled pose?)")
@@ -424,12 +432,12 @@ def load_mesh_m(path: Path, what: str) -> trimesh.Trimesh:
         try:
             mesh, repairs = close_mesh(_read_mesh(path, what, process=False))
         except ValueError as exc:
-            raise ValueError(f"{what} {path}: mesh is not watertight (closed); standard repairs: "
+            raise Refused(f"{what} {path}: mesh is not watertight (closed); standard repairs: "
                              f"{exc}") from exc
         if repairs:
             log.info("%s %s: closed by standard repairs: %s", what, path, repairs)
     if float(np.max(mesh.extents)) > MAX_EXTENT_M:
-        raise ValueError(
+        raise Refused(
             f"{what} {path}: extent {np.max(mesh.extents):.1f} > {MAX_EXTENT_M} m, "
             "the mesh appears to be in millimetres (scale it by 0.001)"
         )
@@ -440,7 +448,7 @@ def _read_mesh(path: Path, what: str, *, process: bool) -> trimesh.Trimesh:
     try:
         mesh = trimesh.load(path, force="mesh", process=process)
     except Exception as exc:  # trimesh raises many types for unreadable files
-        raise ValueError(f"{what} {path}: cannot read mesh: {exc}") from exc
+        raise Refused(f"{what} {path}: cannot read mesh: {exc}") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{what} {path}: no triangles in the file")
+        raise Refused(f"{what} {path}: no triangles in the file")
     return mesh

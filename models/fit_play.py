@@ -22,7 +22,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from estac.models.catalogue import InsertionObject
+from estac.models.catalogue import InsertionObject, Refused
 from estac.models.collision import CollisionGeometry, collision_geometry
 
 Penetration = Callable[[NDArray], float]  # T_moved (4, 4) of the held part -> deepest overlap, m
@@ -109,7 +109,7 @@ def check_closed(held: trimesh.Trimesh, target: trimesh.Trimesh) -> None:
     """Refuse meshes a signed distance cannot be taken of (``ValueError`` naming the part)."""
     for name, mesh in (("held", held), ("target", target)):
         if not mesh.is_watertight:
-            raise ValueError(f"the {name} mesh is not closed: its play cannot be measured")
+            raise Refused(f"the {name} mesh is not closed: its play cannot be measured")
 
 
 BOX_MARGIN_M = 1e-6  # around a mesh's box: beyond float32's rounding of the points
@@ -202,12 +202,12 @@ def check_resolved_fit(obj: InsertionObject) -> None:
                                        "interfering_lift_m": stuck_m}))
         partial.replace(path)
     if stuck_m is not None:
-        raise ValueError(
+        raise Refused(
             f"{obj.object_id}: the socket does not admit the plug: {stuck_m * 1e3:.1f} mm out "
             f"of its seat the meshes still overlap by more than {INTERFERENCE_M * 1e3:.1f} mm")
     if play_m < MIN_RESOLVED_PLAY_M:
         where = f"{lift_m * 1e3:.1f} mm out of its seat" if lift_m > 0 else "in its seat"
-        raise ValueError(
+        raise Refused(
             f"{obj.object_id}: a {play_m * 1e3:.3f} mm fit {where}, tighter than the twin's "
             f"contacts resolve ({MIN_RESOLVED_PLAY_M * 1e3:.2f} mm: they sink about 0.04 mm "
             "into a wall; docs/simulation.md)")

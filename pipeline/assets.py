@@ -85,7 +85,7 @@ def print_fit_play(args: argparse.Namespace) -> None:
 
 def print_play_survey(args: argparse.Namespace) -> int:
     """``estac-assets play --all``: ``estac.pipeline.play_survey``'s table; exit 1 when CoACD
-    crashed on an assembly."""
+    crashed on an assembly or its survey failed (a fault)."""
     from estac.pipeline.play_survey import markdown_table, run_survey, summary
 
     if args.object is not None or args.object_file is not None:
@@ -97,7 +97,7 @@ def print_play_survey(args: argparse.Namespace) -> int:
                       args.sim_seconds, args.quiet)
     print(markdown_table(rows))
     print(summary(rows))
-    return 1 if any(r.status == "crashed" for r in rows) else 0
+    return 1 if any(r.status in ("crashed", "failed") for r in rows) else 0
 
 
 def write_scene(args: argparse.Namespace) -> None:

@@ -12,6 +12,7 @@ play.
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import sys
 import time
@@ -24,7 +25,10 @@ from estac.core.isolated import ChildProcessCrashed
 from estac.models import catalogue
 from estac.models.fit_play import FitPlay
 
+log = logging.getLogger(__name__)
+
 KEPT_GOAL = 0.8
+OTHER_STATUSES = ("refused", "crashed", "failed")
 SURVEY_SIM_SECONDS = 4.0  # simulated seconds of wiggling timed for the physics' speed
 
 
@@ -33,9 +37,10 @@ class PlayRow:
     """One assembly's line of the survey (lengths in mm; NaN where not measured)."""
 
     object_id: str
-    status: str  # "measured", "refused" (the catalogue or the play measure turned it down) or
-    # "crashed" (native code died: CoACD)
-    reason: str  # why it was refused or crashed; for a measured one, what was not measured
+    status: str  # "measured", "refused" (the catalogue or the play measure turned it down),
+    # "crashed" (native code died: CoACD) or "failed" (any other exception: a fault)
+    reason: str  # why it was refused, crashed or failed; for a measured one, what was not
+    # measured
     pieces_held: int
     pieces_target: int
     mesh_play_min_mm: float  # the least play on the meshes, any lift and direction
@@ -63,7 +68,8 @@ def kept_min(play: FitPlay) -> float:
 
 
 def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: float) -> PlayRow:
-    """Measure one assembly (the catalogue's refusals and CoACD's crashes become rows)."""
+    """Measure one assembly. The catalogue's refusals, CoACD's crashes and any other
+    exception (a fault, logged with its traceback) become rows."""
     from estac.models.collision import collision_geometry
     from estac.models.fit_play import measure_fit_play
     from estac.models.world import SimWorld
@@ -80,15 +86,18 @@ def survey_row(object_id: str, assets_dir: Path, samples: int, sim_seconds: floa
         obj = catalogue.get_object(object_id, assets_dir=assets_dir)
         geometry = collision_geometry(obj)
         play = measure_fit_play(obj, geometry, samples=samples)
-    except ValueError as exc:
+        try:  # the bench's set-up needs a rim 1.5 mm off the axis, which not every part has
+            speed, note = time_wiggling(SimWorld(obj), sim_seconds, tactile=False)[
+                "realtime_factor"], ""
+        except NoRimContact as exc:
+            speed, note = math.nan, f"speed not measured: {exc}"
+    except catalogue.Refused as exc:
         return row("refused", str(exc))
     except ChildProcessCrashed as exc:
         return row("crashed", str(exc))
-    try:  # the bench's set-up needs a rim 1.5 mm off the axis, which not every part has
-        speed, note = time_wiggling(SimWorld(obj), sim_seconds, tactile=False)[
-            "realtime_factor"], ""
-    except NoRimContact as exc:
-        speed, note = math.nan, f"speed not measured: {exc}"
+    except Exception as exc:  # a fault, not a property of the assembly
+        log.exception("surveying %s", object_id)
+        return row("failed", f"{type(exc).__name__}: {exc}")
     return row("measured", note, pieces=(len(geometry.held), len(geometry.target)), figures=(
         1e3 * float(np.nanmin(play.mesh_m)), 1e3 * float(np.nanmin(play.pieces_m)),
         kept_min(play), speed))
@@ -138,7 +147,7 @@ def markdown_table(rows: list[PlayRow]) -> str:
 def summary(rows: list[PlayRow]) -> str:
     measured = [r for r in rows if r.status == "measured"]
     meeting = sum(r.meets_goal for r in measured)
-    others = ", ".join(f"{sum(r.status == s for r in rows)} {s}" for s in ("refused", "crashed"))
+    others = ", ".join(f"{sum(r.status == s for r in rows)} {s}" for s in OTHER_STATUSES)
     return (f"{meeting} of {len(measured)} measured assemblies keep at least "
             f"{100 * KEPT_GOAL:.0f}% of their play ({others})")
 
@@ -155,7 +164,7 @@ def run_survey(assets_dir: Path | None, out: Path, ids: list[str] | None, sample
         raise ValueError(f"--ids: not in {assets_dir}: {', '.join(unknown)}")
     wanted = ids or present
     rows = read_rows(out)
-    todo = [i for i in wanted if i not in rows]
+    todo = [i for i in wanted if i not in rows or rows[i].status == "failed"]  # faults: again
     for n, object_id in enumerate(todo, 1):
         row = survey_row(object_id, assets_dir, samples, sim_seconds)
         append_row(out, row)

@@ -16,6 +16,7 @@ from estac.models.automate import surface_points, vertical_crossings
 from estac.models.catalogue import (
     PAPER_IDS,
     ChamferError,
+    Refused,
     UnknownObjectError,
     get_object,
     list_objects,
@@ -252,7 +253,7 @@ def test_chamfer_is_built_into_stand_in_edges(no_meshes):
 
 @needs_meshes
 def test_released_meshes_are_closed_as_released_repaired_or_refused():
-    with pytest.raises(ValueError, match=r"00074/asset_plug.obj: mesh is not watertight "
+    with pytest.raises(Refused, match=r"00074/asset_plug.obj: mesh is not watertight "
                        r"\(closed\); standard repairs: still open after welding: 0 edges of "
                        "one face, 22 edges shared by more than two faces"):
         get_object("00074", assets_dir=SHARED)

@@ -18,7 +18,7 @@ import trimesh
 import yaml
 
 from estac.models import catalogue, chamfer, collision, fit_play
-from estac.models.catalogue import get_object, load_object_file
+from estac.models.catalogue import Refused, get_object, load_object_file
 from estac.pipeline import assets as assets_cli
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "automate"
@@ -238,7 +238,7 @@ def test_a_fit_tighter_than_the_contacts_resolve_is_refused_before_decomposing(
     tight = peg_in_tube(tmp_path, 0.00358)
     monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
     for _ in range(2):
-        with pytest.raises(ValueError, match=r"a 0\.0[12]\d mm fit (in|[\d.]+ mm out of) "
+        with pytest.raises(Refused, match=r"a 0\.0[12]\d mm fit (in|[\d.]+ mm out of) "
                                              r"its seat, tighter than the twin's contacts "
                                              r"resolve \(0\.05"):
             collision.collision_geometry(tight)
@@ -273,7 +273,7 @@ def test_a_socket_that_does_not_admit_its_plug_is_refused_before_decomposing(
     block.apply_translation([0.0, 0.0, 0.01])
     solid = replace(peg_in_tube(tmp_path, 0.0032), target_mesh=block)
     monkeypatch.setattr(collision, "decompose", lambda *_: pytest.fail("decomposed"))
-    with pytest.raises(ValueError, match=r"does not admit the plug: [\d.]+ mm out of its seat "
+    with pytest.raises(Refused, match=r"does not admit the plug: [\d.]+ mm out of its seat "
                                          r"the meshes still overlap"):
         collision.collision_geometry(solid)
 

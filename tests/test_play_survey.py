@@ -52,7 +52,7 @@ def test_the_table_and_summary_count_the_goal() -> None:
     assert "| 00015 | measured | 95% |" in table and "| 00320 | measured | 2% |" in table
     assert "| 00074 | refused: the held mesh is open | -% |" in table
     assert summary(rows) == ("1 of 2 measured assemblies keep at least 80% of their play "
-                             "(1 refused, 0 crashed)")
+                             "(1 refused, 0 crashed, 0 failed)")
 
 
 def _write_assembly(root: Path, object_id: str, *, open_plug: bool = False) -> None:
@@ -83,7 +83,7 @@ def test_the_survey_measures_refuses_and_resumes(tmp_path, capsys, monkeypatch) 
     assert 0.3 < measured.mesh_play_min_mm < 0.7  # 0.5 mm a side, the slide's resolution
     assert 0.0 <= measured.kept_min <= 1.05 and measured.physics_realtime_factor > 0
     assert refused.status == "refused" and "not watertight (closed)" in refused.reason
-    assert "assemblies keep at least 80% of their play (1 refused, 0 crashed)" in first
+    assert "assemblies keep at least 80% of their play (1 refused, 0 crashed, 0 failed)" in first
 
     def measured_again(*_args: object) -> PlayRow:
         raise AssertionError("a surveyed assembly was measured again")
@@ -107,6 +107,31 @@ def test_a_part_the_speed_bench_cannot_set_up_is_still_measured(tmp_path, monkey
     assert row.status == "measured" and math.isfinite(row.kept_min)
     assert math.isnan(row.physics_realtime_factor)
     assert row.reason == "speed not measured: 90001: no contact 1.5 mm off the axis"
+
+
+def test_a_fault_is_no_refusal_and_is_surveyed_again(tmp_path, capsys, monkeypatch) -> None:
+    """01092's MuJoCo compile error had passed as a refusal: any exception but the
+    catalogue's ``Refused`` is a failed row, the command exits 1, and a rerun measures it."""
+    from estac.models import collision
+
+    _write_assembly(tmp_path / "meshes", "90001")
+    monkeypatch.setenv("ESTAC_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "play.csv"
+    argv = ["--assets", str(tmp_path / "meshes"), "play", "--all", "--out", str(out),
+            "--samples", "2000", "--sim-seconds", "0.2", "-q"]
+    real_geometry = collision.collision_geometry
+
+    def compile_error(*_args: object, **_kwargs: object) -> None:
+        raise ValueError("Error: mesh has coplanar vertices")
+
+    monkeypatch.setattr(collision, "collision_geometry", compile_error)
+    assert assets.main(argv) == 1
+    assert "(0 refused, 0 crashed, 1 failed)" in capsys.readouterr().out
+    row = read_rows(out)["90001"]
+    assert row.status == "failed" and row.reason == "ValueError: Error: mesh has coplanar vertices"
+    monkeypatch.setattr(collision, "collision_geometry", real_geometry)
+    assert assets.main(argv) == 0
+    assert read_rows(out)["90001"].status == "measured"  # the newer row wins
 
 
 def test_bad_survey_input_is_one_line(tmp_path, capsys) -> None:
