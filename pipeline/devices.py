@@ -13,6 +13,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
@@ -31,6 +32,9 @@ from estac.models.vision_errors import (
     session_errors,
 )
 from estac.tactile.sensor import TactileSensor
+
+if TYPE_CHECKING:  # the twin's modules import MuJoCo, which the hardware path does without
+    from estac.models.twin_parameters import TwinParameters
 
 log = logging.getLogger(__name__)
 
@@ -151,14 +155,17 @@ def _random_target_pose(rng: np.random.Generator) -> NDArray:
 
 
 def build_sim_devices(
-    obj: InsertionObject, seed: int, sensors: VisionErrorBudget | None = None
+    obj: InsertionObject, seed: int, sensors: VisionErrorBudget | None = None,
+    twin: TwinParameters | None = None,
 ) -> SimDevices:
     """A seeded MuJoCo world with the target at a random pose, the tool waiting aside, and a
     wrist camera placed by the paper's protocol (``estac.perception.protocol``). ``sensors``:
-    the vision error budget drawn for this session (None: ideal sensors)."""
+    the vision error budget drawn for this session (None: ideal sensors); ``twin``: physical
+    parameters changed from the twin's defaults (a sensitivity run)."""
     from estac.models.sim_arm import SimArm, TcpOffsetArm
     from estac.models.sim_camera import session_camera
     from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig
+    from estac.models.twin_parameters import TwinParameters
     from estac.models.world import SimWorld
     from estac.perception.protocol import sample_camera_poses
 
@@ -169,7 +176,9 @@ def build_sim_devices(
     T_world_home[:3, 3] += (
         HOME_ABOVE_M * T_world_opening[:3, 2] + HOME_ASIDE_M * T_world_opening[:3, 0]
     )
-    world = SimWorld(obj, T_world_target=T_world_target, T_world_tcp=T_world_home)
+    twin = twin or TwinParameters()
+    world = SimWorld(twin.object(obj), T_world_target=T_world_target, T_world_tcp=T_world_home,
+                     scene_config=twin.scene_config())
     errors = session_errors(sensors, seed)
     camera = session_camera(world.model, world.data, seed, errors)
     corners_world = trimesh.transform_points(
@@ -257,6 +266,15 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--sensor-errors", action="store_true",
                        help="the twin's vision start with a real cell's errors (hand-eye, TCP "
                        "offset, intrinsics, depth bias, click; docs/simulation.md)")
+    add_twin_argument(group)
+
+
+def add_twin_argument(parser: argparse._ActionsContainer) -> None:
+    """``--twin NAME=VALUE`` (repeatable): ``estac.models.twin_parameters``."""
+    parser.add_argument("--twin", action="append", default=[], metavar="NAME=VALUE",
+                        help="a physical parameter of the twin changed for this run, e.g. "
+                        "grasp.finger_stiffness_n_m=5000 (repeatable; names in "
+                        "docs/simulation.md)")
 
 
 def ur10_config_from_args(args: argparse.Namespace) -> UR10Config:
@@ -276,7 +294,10 @@ def _sim_devices(
 ) -> Devices:
     if args.camera != "sim" or args.gelsight or args.camera_recording:
         raise ValueError("--camera realsense, --camera-recording and --gelsight need --robot ur10")
-    return build_sim_devices(obj, seed, twin_sensors(init_mode, args.sensor_errors))
+    from estac.models.twin_parameters import TwinParameters
+
+    return build_sim_devices(obj, seed, twin_sensors(init_mode, args.sensor_errors),
+                             TwinParameters.parse(args.twin))
 
 
 def twin_sensors(init_mode: str, sensor_errors: bool) -> VisionErrorBudget | None:
@@ -293,6 +314,8 @@ def _ur10_devices(
 ) -> Devices:
     if init_mode != "vision":
         raise ValueError(f"--init {init_mode} needs ground truth: simulation only")
+    if args.twin:
+        raise ValueError("--twin changes the MuJoCo twin: not with --robot ur10")
     ur10_config = ur10_config_from_args(args)
     needed = (("--gelsight", args.gelsight), ("--hand-eye", args.hand_eye))
     missing = [flag for flag, value in needed if not value]

@@ -69,7 +69,7 @@ from estac.models.locks import GEOMETRY_SOURCE as LOCK_GEOMETRY_SOURCE
 from estac.models.vision_errors import VisionErrorBudget
 from estac.pipeline import paper_results
 from estac.pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
-from estac.pipeline.devices import twin_sensors
+from estac.pipeline.devices import add_twin_argument, twin_sensors
 from estac.pipeline.experiment_report import ERROR_PREFIX, is_error
 from estac.pipeline.progress import ProgressBar
 from estac.pipeline.workers import WorkerDied, run_in_workers
@@ -89,7 +89,11 @@ RESULT_COLUMNS = (
     "success", "stop_reason", "insertion_time_s", "wall_time_s", "final_depth_mm",
     "true_depth_mm", "true_lateral_mm", "max_strain_px", "te_mm", "re_deg", "geometry_source",
 )
-COLUMNS = (*KEY_COLUMNS, "spec_id", "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS)
+# the physical parameters changed from the twin's defaults (empty: none), part of the key
+TWIN_COLUMN = "twin"
+COLUMNS = (*KEY_COLUMNS, "spec_id", "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS,
+           TWIN_COLUMN)
+COLUMNS_BEFORE_TWIN = COLUMNS[:-1]  # files written before --twin: read as the defaults'
 
 
 def _perturbations(axes: Sequence[str], values: Sequence[float]) -> tuple[str, ...]:
@@ -161,6 +165,7 @@ class TrialJob:
     max_time_s: float
     assets_dir: str | None = None
     sensor_errors: bool = False  # vision starts with a real cell's error budget
+    twin: tuple[tuple[str, float], ...] = ()  # physical parameters changed (TwinParameters)
 
     @property
     def sensors(self) -> VisionErrorBudget | None:
@@ -175,13 +180,19 @@ class TrialJob:
         """A hash of the trial's whole definition; a row counts for this job only with it."""
         return spec_id(self.object_id, self.assets_dir, self.chamfer_mm, self.init,
                        self.seed, self.controller, self.max_time_s,
-                       "" if self.sensors is None else repr(self.sensors))
+                       "" if self.sensors is None else repr(self.sensors), self.twin)
+
+    @property
+    def twin_text(self) -> str:
+        """The ``twin`` column: ``name=value`` pairs, empty for the twin's defaults."""
+        return " ".join(f"{name}={value!r}" for name, value in self.twin)
 
     @property
     def key(self) -> tuple[str, ...]:
         return trial_key({"preset": self.preset, "object": self.object_id,
                           "chamfer_mm": self.chamfer_mm, "init": self.init,
-                          "trial": self.trial, "controller": self.controller})
+                          "trial": self.trial, "controller": self.controller,
+                          TWIN_COLUMN: self.twin_text})
 
 
 @functools.lru_cache(maxsize=256)
@@ -211,13 +222,19 @@ def estac_version() -> str:
 
 @functools.lru_cache(maxsize=4096)
 def spec_id(object_id: str, assets_dir: str | None, chamfer_mm: float, init: str, seed: int,
-            controller: str, max_time_s: float, sensors: str = "") -> str:
+            controller: str, max_time_s: float, sensors: str = "",
+            twin: tuple[tuple[str, float], ...] = ()) -> str:
     """16 hex digits of sha256 over what changes a trial's outcome besides its key;
     ``sensors``: the vision error budget, when a vision start has one (empty: ideal sensors,
-    as every row before the budget was)."""
+    as every row before the budget was); ``twin``: the physical parameters changed (none:
+    the rows before ``--twin`` keep their spec)."""
     parts = [object_definition(object_id, assets_dir), f"{float(chamfer_mm):.3f}", init,
              str(seed), controller, f"{float(max_time_s):g}", estac_version()]
-    text = "|".join([*parts, sensors] if sensors else parts)
+    if sensors:
+        parts.append(sensors)
+    if twin:
+        parts.append("twin " + " ".join(f"{name}={value!r}" for name, value in twin))
+    text = "|".join(parts)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -242,7 +259,8 @@ def current_rows(rows: Iterable[dict[str, str]], jobs: Iterable[TrialJob],
 def trial_key(row: dict[str, object]) -> tuple[str, ...]:
     """The resume key of a CSV row (or of a job's fields), numbers normalised."""
     return (str(row["preset"]), str(row["object"]), f"{float(row['chamfer_mm']):.3f}",
-            str(row["init"]), str(int(row["trial"])), str(row["controller"]))
+            str(row["init"]), str(int(row["trial"])), str(row["controller"]),
+            str(row[TWIN_COLUMN]))
 
 
 def build_jobs(
@@ -253,6 +271,7 @@ def build_jobs(
     max_time_s: float,
     assets_dir: str | None = None,
     sensor_errors: bool = False,
+    twin: tuple[tuple[str, float], ...] = (),
 ) -> list[TrialJob]:
     """Every trial of the request, in a stable order."""
     jobs = []
@@ -264,7 +283,7 @@ def build_jobs(
         inits = preset.lock_inits if is_lock and preset.lock_inits else preset.inits
         jobs += [
             TrialJob(preset.name, object_id, chamfer_mm, init, trial, controller, max_time_s,
-                     assets_dir, sensor_errors)
+                     assets_dir, sensor_errors, twin)
             for chamfer_mm in chamfers for init in inits for trial in range(trials)
         ]
     return jobs
@@ -299,6 +318,7 @@ def run_job(job: TrialJob) -> dict[str, object]:
     """Run one simulated trial and return its CSV row. A trial that raises (perception failed,
     approach refused, a bug) gives an error row (success empty, stop_reason ``error: Type:
     message``): not an outcome, retried on the next run, and the command exits 1."""
+    from estac.models.twin_parameters import TwinParameters
     from estac.pipeline.devices import build_sim_devices
     from estac.pipeline.trial import InitSpec, TrialSpec, run_trial
 
@@ -310,7 +330,8 @@ def run_job(job: TrialJob) -> dict[str, object]:
             init = InitSpec("perturb", tuple(float(v) for v in start_theta(job)))
         spec = TrialSpec(seed=job.seed, init=init, controller=job.controller,
                          max_time_s=job.max_time_s)
-        with build_sim_devices(obj, job.seed, job.sensors) as devices:
+        twin = TwinParameters(job.twin)
+        with build_sim_devices(obj, job.seed, job.sensors, twin) as devices:
             result = run_trial(devices, obj, spec).to_json()
     except Exception as exc:
         if isinstance(exc, USER_ERRORS):
@@ -332,6 +353,7 @@ def job_row(job: TrialJob, result: Mapping[str, object]) -> dict[str, object]:
         **dict(zip(START_COLUMNS, [*(theta[:3] * 1e3), *np.degrees(theta[3:])], strict=True)),
         **{name: result.get(name) for name in RESULT_COLUMNS},
         "te_mm": error.get("te_mm"), "re_deg": error.get("re_deg"),
+        TWIN_COLUMN: job.twin_text,
     }
     return {name: _format(row.get(name)) for name in COLUMNS}
 
@@ -443,10 +465,27 @@ def read_trials(path: Path) -> list[dict[str, str]]:
         return []
     with path.open(newline="") as stream:
         reader = csv.DictReader(stream)
-        if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
+        columns = tuple(reader.fieldnames or ())
+        if columns == COLUMNS_BEFORE_TWIN:
+            return [{**row, TWIN_COLUMN: ""} for row in reader]
+        if reader.fieldnames is not None and columns != COLUMNS:
             raise ValueError(f"{path}: not a trials file of this version (columns differ); "
                              "use another --out")
         return list(reader)
+
+
+def _add_twin_column(path: Path) -> None:
+    """Rewrite a trials file of the version before ``--twin`` with the column (empty)."""
+    with path.open(newline="") as stream:
+        if tuple(csv.DictReader(stream).fieldnames or ()) != COLUMNS_BEFORE_TWIN:
+            return
+    rows = read_trials(path)
+    partial = path.with_suffix(".tmp")
+    with partial.open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    partial.replace(path)
 
 
 class TrialLog:
@@ -455,6 +494,8 @@ class TrialLog:
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         is_new = not path.is_file() or path.stat().st_size == 0
+        if not is_new:
+            _add_twin_column(path)
         self._stream = path.open("a", newline="")
         self._writer = csv.DictWriter(self._stream, fieldnames=COLUMNS)
         if is_new:
@@ -576,6 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sensor-errors", action="store_true",
                         help="vision starts with a real cell's error budget (hand-eye, TCP "
                         "offset, intrinsics, depth bias, click; docs/simulation.md)")
+    add_twin_argument(parser)
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     return parser
 
@@ -616,8 +658,11 @@ def _request(args: argparse.Namespace, name: str) -> tuple[Preset, list[TrialJob
     if args.ray is not None:
         check_ray_available()
     assets = str(args.assets) if args.assets else None
+    from estac.models.twin_parameters import TwinParameters
+
+    twin = TwinParameters.parse(args.twin).changes
     return preset, build_jobs(preset, _objects(preset, args), trials, controller, max_time_s,
-                              assets, args.sensor_errors)
+                              assets, args.sensor_errors, twin)
 
 
 def _preset_names(name: str) -> tuple[str, ...]:

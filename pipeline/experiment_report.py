@@ -379,12 +379,16 @@ PRESET_TABLES: dict[str, Callable[[Sequence[Row]], list[str]]] = {
 
 
 def _budget(rows: Sequence[Row]) -> str:
-    """The budget and geometry the rows ran with, so a table says what it measured."""
+    """The budget, geometry and twin parameters the rows ran with, so a table says what it
+    measured."""
     limits = sorted({r["max_time_s"] for r in rows if r["max_time_s"]}, key=float)
     sources = Counter(r["geometry_source"] for r in rows if r["geometry_source"])
+    twins = Counter(r["twin"] or "defaults" for r in rows)
     return (f"Budget: --max-time-s {', '.join(limits) or '-'} (simulated s per trial). "
             "Geometry: " + ("; ".join(f"{source} ({n} trials)" for source, n
-                                      in sorted(sources.items())) or "-") + ".")
+                                      in sorted(sources.items())) or "-") + ". "
+            "Twin (--twin): " + ("; ".join(f"{twin} ({n} trials)" for twin, n
+                                           in sorted(twins.items())) or "-") + ".")
 
 
 def tables_markdown(preset: str, rows: Sequence[Row]) -> str:

@@ -374,7 +374,7 @@ def _fake_job(outcome=lambda job: {"success": 0, "stop_reason": "timeout"}):
         ran.append(job)
         return _row(preset=job.preset, object=job.object_id, chamfer_mm=f"{job.chamfer_mm:.3f}",
                     init=job.init, trial=job.trial, controller=job.controller,
-                    max_time_s=f"{job.max_time_s:g}", **outcome(job))
+                    max_time_s=f"{job.max_time_s:g}", twin=job.twin_text, **outcome(job))
 
     return fake_job, ran
 
@@ -425,6 +425,45 @@ def test_a_changed_budget_reruns_every_trial_and_ignores_the_stale_rows(
     assert main([*argv, "--max-time-s", "30", "--json"]) == 0  # the newest matching rows
     back = json.loads(capsys.readouterr().out)
     assert (back["n_run"], back["n_trials"], back["n_stale"]) == (0, 8, 8)
+
+
+def test_a_twin_change_is_its_own_condition_in_the_key_the_spec_and_the_rows(
+        capsys, tmp_path, monkeypatch):
+    fake_job, ran = _fake_job()
+    monkeypatch.setattr("estac.pipeline.experiment.run_job", fake_job)
+    argv = ["cma", "--objects", "L1", "--trials", "1", "--workers", "1", "--out", str(tmp_path),
+            "--json"]
+    assert main(argv) == 0
+    assert main([*argv, "--twin", "grasp.finger_stiffness_n_m=5000"]) == 0
+    changed = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert (changed["n_run"], changed["n_stale"], len(ran)) == (8, 0, 16)  # not a rerun
+    assert {job.twin for job in ran[8:]} == {(("grasp.finger_stiffness_n_m", 5000.0),)}
+    assert ran[0].key != ran[8].key and ran[0].spec_id != ran[8].spec_id
+    rows = read_trials(tmp_path / "trials.csv")
+    assert sorted({r["twin"] for r in rows}) == ["", "grasp.finger_stiffness_n_m=5000.0"]
+    assert "Twin (--twin): grasp.finger_stiffness_n_m=5000.0 (8 trials)." in (
+        tmp_path / "tables.md").read_text()
+    assert main([*argv, "--twin", "grasp.finger_stiffness_n_m=5e3"]) == 0  # the same value
+    assert json.loads(capsys.readouterr().out)["n_run"] == 0 and len(ran) == 16
+    assert main([*argv, "--twin", "grasp.finger=1"]) == 2
+    assert "--twin: unknown twin parameter 'grasp.finger'" in capsys.readouterr().err
+
+
+def test_a_trials_file_from_before_twin_reads_as_the_defaults_and_gains_the_column(
+        capsys, tmp_path, monkeypatch):
+    fake_job, ran = _fake_job()
+    monkeypatch.setattr("estac.pipeline.experiment.run_job", fake_job)
+    argv = ["cma", "--objects", "L1", "--trials", "1", "--workers", "1", "--out", str(tmp_path),
+            "--json"]
+    assert main(argv) == 0
+    path = tmp_path / "trials.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(line.rsplit(",", 1)[0] for line in lines) + "\n")  # no twin
+    assert main(argv) == 0 and json.loads(capsys.readouterr().out.splitlines()[-1])["n_run"] == 0
+    assert main([*argv, "--twin", "contact.friction=0.6"]) == 0 and len(ran) == 16
+    rows = read_trials(path)
+    assert path.read_text().splitlines()[0].endswith(",twin") and len(rows) == 16
+    assert [r["twin"] for r in rows] == [""] * 8 + ["contact.friction=0.6"] * 8
 
 
 def test_a_csv_without_spec_id_is_refused_naming_the_file(capsys, tmp_path):
