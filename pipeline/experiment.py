@@ -718,7 +718,7 @@ def _print_summary(args: argparse.Namespace, summary: dict, csv_path: Path) -> N
 
 def write_results(folder: Path, to: Path) -> Path:
     """``estac-experiment report``: every preset's tables found under ``folder``, in one file."""
-    from estac.pipeline.experiment_report import tables_markdown
+    from estac.pipeline.experiment_report import sensitivity_table, tables_markdown
 
     csv_files = sorted(folder.rglob(CSV_NAME))
     newest: dict[tuple[str, ...], dict[str, str]] = {}
@@ -731,13 +731,27 @@ def write_results(folder: Path, to: Path) -> Path:
     for row in rows:
         by_preset.setdefault(row["preset"], []).append(row)
     ordered = sorted(by_preset, key=lambda p: (list(PRESETS).index(p) if p in PRESETS else 99, p))
-    sections = [tables_markdown(preset, by_preset[preset]) for preset in ordered]
+    sections = []
+    for preset in ordered:  # a preset's tables per twin, then their sensitivity (--twin)
+        by_twin = sorted(_by_twin(by_preset[preset]).items())
+        sections += [tables_markdown(preset, twin_rows) for _, twin_rows in by_twin]
+        sensitivity = sensitivity_table(by_preset[preset])
+        if sensitivity:
+            sections.append("\n".join([f"# estac-experiment {preset}: sensitivity to the "
+                                        "twin's parameters", "", *sensitivity, ""]))
     header = (f"# Results\n\nWritten by `estac-experiment report {folder}` from "
               f"{len(rows)} trials in {len(csv_files)} file(s); every table below is regenerated "
               "by that command, so edit nothing here by hand.\n\n")
     to.parent.mkdir(parents=True, exist_ok=True)
     to.write_text(header + "\n".join(_demoted(section) for section in sections))
     return to
+
+
+def _by_twin(rows: list[dict[str, str]]) -> dict[str, list[dict[str, str]]]:
+    groups: dict[str, list[dict[str, str]]] = {}
+    for row in rows:
+        groups.setdefault(row[TWIN_COLUMN], []).append(row)
+    return groups
 
 
 def _demoted(markdown: str) -> str:

@@ -267,6 +267,28 @@ def failure_table(rows: Sequence[Row]) -> list[str]:
     return lines
 
 
+def sensitivity_table(rows: Sequence[Row]) -> list[str]:
+    """The findings per twin (``--twin``) and controller: success and mean time overall and
+    per object, and how the failures ended; the defaults first. Empty for one twin only."""
+    rows = outcomes(rows)
+    if len({r["twin"] for r in rows}) < 2:
+        return []
+    objects = _objects(rows, first=[*paper.VISION_LOCKS, *paper.VISION_ASSEMBLIES])
+    groups = _by(rows, lambda r: (r["twin"], r["controller"]))
+    lines = _markdown(
+        ["twin", "controller", "n", "success %", "mean time (s)",
+         *(f"{obj} %" for obj in objects), *MODES],
+        ([twin or "defaults", controller, str(stats(members).n),
+          _pct(stats(members).success_pct), _pct(stats(members).mean_time_s),
+          *(_pct(stats(r for r in members if r["object"] == obj).success_pct)
+            for obj in objects),
+          *(str(sum(row_failure_mode(r) == mode for r in members if not is_success(r)))
+            for mode in MODES)]
+         for (twin, controller), members in sorted(groups.items())))
+    return [*lines, "", "Rows: the twin's physical parameters changed (`--twin`), each on the "
+            "same seeds and starts; the failure modes count failed trials."]
+
+
 def summary_lines(preset: str, rows: Sequence[Row]) -> list[dict[str, object]]:
     """Our figure beside the paper's summary number, for each one this preset measures."""
     found = []

@@ -447,6 +447,12 @@ def test_a_twin_change_is_its_own_condition_in_the_key_the_spec_and_the_rows(
     assert json.loads(capsys.readouterr().out)["n_run"] == 0 and len(ran) == 16
     assert main([*argv, "--twin", "grasp.finger=1"]) == 2
     assert "--twin: unknown twin parameter 'grasp.finger'" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 0  # each twin's tables, then the sensitivity
+    results = (tmp_path / "results.md").read_text()
+    assert results.count("Twin (--twin): ") == 2
+    sensitivity = results.split("sensitivity to the twin's parameters")[1]
+    assert "| defaults | cma | 8 | 0 |" in sensitivity
+    assert "| grasp.finger_stiffness_n_m=5000.0 | cma | 8 | 0 |" in sensitivity
 
 
 def test_a_trials_file_from_before_twin_reads_as_the_defaults_and_gains_the_column(
