@@ -2,7 +2,8 @@
 
 ``estac-experiment --twin grasp.finger_stiffness_n_m=5000`` runs a preset on a twin whose
 fingers are stiffer. Each name is a field of the scene's settings (``ContactConfig``,
-``GraspCompliance``) or of every spring pin of a lock (``SpringPin``); docs/simulation.md
+``GraspCompliance``), of the simulated GelSight's timing and noise (``SimGelSightConfig``) or
+of every spring pin of a lock (``SpringPin``); docs/simulation.md
 gives each one's value, source and effect. The controllers' settings are not among them:
 they keep the paper's values.
 """
@@ -15,13 +16,18 @@ from dataclasses import dataclass, fields, replace
 
 from estac.models.catalogue import InsertionObject
 from estac.models.scene import ContactConfig, GraspCompliance, SceneConfig
+from estac.models.sim_gelsight import SimGelSightConfig
 
 PIN_SECTION = "pins"
 CONTACT_FIELDS = ("friction", "solref_timeconst_s", "solref_dampratio")
+GELSIGHT_FIELDS = ("frame_rate_hz", "frame_jitter_s", "latency_s", "noise_sigma")
 PIN_FIELDS = ("preload_n", "stiffness_n_per_m")
+MAY_BE_ZERO = ("contact.friction", "gelsight.frame_jitter_s", "gelsight.latency_s",
+               "gelsight.noise_sigma")
 PARAMETER_NAMES = (
     *(f"contact.{name}" for name in CONTACT_FIELDS),
     *(f"grasp.{f.name}" for f in fields(GraspCompliance)),
+    *(f"gelsight.{name}" for name in GELSIGHT_FIELDS),
     *(f"{PIN_SECTION}.{name}" for name in PIN_FIELDS),
 )
 
@@ -51,7 +57,7 @@ class TwinParameters:
                 number = math.nan
             if not math.isfinite(number):
                 raise ValueError(f"{option} {name}: {value!r} is not a finite number")
-            may_be_zero = name == "contact.friction"
+            may_be_zero = name in MAY_BE_ZERO
             if number < 0 or (number == 0 and not may_be_zero):
                 raise ValueError(f"{option} {name}: must be {'>=' if may_be_zero else '>'} 0, "
                                  f"got {value}")
@@ -59,6 +65,7 @@ class TwinParameters:
         parameters = cls(tuple(changes.items()))
         try:
             parameters.scene_config()  # the twin's own checks (a contact softer than stable)
+            parameters.gelsight_config(seed=0)
         except ValueError as exc:
             raise ValueError(f"{option}: {exc}") from exc
         return parameters
@@ -75,6 +82,10 @@ class TwinParameters:
         """The scene's settings with these changes (MuJoCo's contact and the grasp)."""
         return SceneConfig(contact=replace(ContactConfig(), **self._section("contact")),
                            compliance=replace(GraspCompliance(), **self._section("grasp")))
+
+    def gelsight_config(self, seed: int) -> SimGelSightConfig:
+        """The simulated GelSight's settings with these changes, its noise seeded by ``seed``."""
+        return SimGelSightConfig(seed=seed, **self._section("gelsight"))
 
     def object(self, obj: InsertionObject) -> InsertionObject:
         """``obj`` with its spring pins changed (a lock), else itself."""

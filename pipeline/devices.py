@@ -164,7 +164,7 @@ def build_sim_devices(
     parameters changed from the twin's defaults (a sensitivity run)."""
     from estac.models.sim_arm import SimArm, TcpOffsetArm
     from estac.models.sim_camera import session_camera
-    from estac.models.sim_gelsight import SimGelSight, SimGelSightConfig
+    from estac.models.sim_gelsight import SimGelSight
     from estac.models.twin_parameters import TwinParameters
     from estac.models.world import SimWorld
     from estac.perception.protocol import sample_camera_poses
@@ -196,7 +196,7 @@ def build_sim_devices(
         arm = TcpOffsetArm(arm, errors.T_tcp_tip)
     return SimDevices(
         arm=arm,
-        tactile=SimGelSight(world, SimGelSightConfig(seed=seed)),
+        tactile=SimGelSight(world, twin.gelsight_config(seed)),
         camera=camera,
         T_tcp_cam=T_tcp_cam,
         world=world,

@@ -40,6 +40,8 @@ def test_names_parse_into_the_scene_and_the_pins() -> None:
     ("grasp.tilt_stiffness_nm_rad=0", "must be > 0"),
     ("contact.friction=-0.1", "must be >= 0"),
     ("contact.solref_timeconst_s=0.001", "solref_timeconst_s must be >= 2 * timestep_s"),
+    ("gelsight.latency_s=-0.1", "must be >= 0"),
+    ("gelsight.frame_rate_hz=200", "frame_jitter_s must be in [0, half the period)"),
 ])
 def test_a_bad_parameter_is_refused_naming_the_option(text: str, message: str) -> None:
     with pytest.raises(ValueError, match=r"^--twin") as error:
@@ -58,6 +60,19 @@ def test_the_world_is_built_with_the_changed_parameters() -> None:
             pins = [j for j in range(model.njnt) if (mujoco.mj_id2name(
                 model, mujoco.mjtObj.mjOBJ_JOINT, j) or "").startswith("pin_")]
             assert pins and all(model.jnt_stiffness[j] == pin_n_m for j in pins)
+
+
+def test_the_gel_camera_delivers_frames_as_late_as_the_twin_says() -> None:
+    twin = TwinParameters.parse(["gelsight.latency_s=0.2", "gelsight.latency_s=0.25",
+                                 "gelsight.noise_sigma=0"])
+    assert twin.gelsight_config(seed=3).latency_s == 0.25
+    lock = get_object("L4")
+    with build_sim_devices(lock, 0, twin=twin) as late, build_sim_devices(lock, 0) as default:
+        ages = []
+        for devices in (late, default):
+            frame = devices.tactile.read()
+            ages.append(devices.world.time_s - frame.t_s)
+    assert ages[0] == pytest.approx(0.25, abs=0.01) and ages[1] == pytest.approx(0.03, abs=0.01)
 
 
 def test_the_pipeline_takes_twin_for_the_twin_only(capsys) -> None:
