@@ -129,6 +129,27 @@ def test_demodulated_gradient_sign_per_axis(axis, sign):
     assert np.sign(esc.theta_hat[axis]) == -sign
 
 
+def _downhill_after(axis: int, delay_s: float, rate_hz: float = 15.0) -> float:
+    """theta_hat on ``axis`` after 30 s on the slope J = theta[axis] seen ``delay_s`` late."""
+    esc = ExtremumSeekingController(EscConfig.paper())
+    lag = round(delay_s * rate_hz)
+    commands = []
+    for k, t_s in enumerate(np.arange(0, 30 * rate_hz) / rate_hz):
+        commands.append(esc.command(t_s))
+        esc.update(t_s, float(commands[max(0, k - lag)][axis]))
+    return float(esc.theta_hat[axis])
+
+
+def test_a_late_objective_turns_the_gradient_estimate_past_the_high_pass_lead():
+    """Demodulation without phase compensation keeps the gradient's sign while the delay's
+    phase stays under 90 deg plus the high-pass's lead: for the 1.05 Hz twist dither,
+    (90 + atan(0.7 / 1.05)) / (360 * 1.05) = 0.33 s. A frame older than that makes the ESC
+    climb the objective (docs/decisions.md, the tactile latency)."""
+    alpha = 3
+    assert _downhill_after(alpha, delay_s=0.2) < 0.0
+    assert _downhill_after(alpha, delay_s=0.47) > 0.0
+
+
 def test_a_clipped_estimate_rests_on_its_bound_and_leaves_it_when_the_slope_turns():
     esc = ExtremumSeekingController(EscConfig.paper())
     lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
