@@ -25,6 +25,14 @@ detected as a strain of at least ``wedged_px`` while the measured tip gains less
 ``wedge_progress_m`` along the axis over ``wedge_window_s``. The estimate then backs off
 ``back_off_m`` along the axis at ``back_off_speed_m_s`` (the ESC keeps wiggling, from a
 place where the edge no longer holds the tip), at most ``max_back_offs`` times a run.
+A strain of ``retreat_px`` or more backs off the same way whatever the progress: a key
+turned in its keyway is driven deeper by the ESC's advance while the strain climbs to the
+abort (L4 started at rz = -10 deg: 6 to 15 px over 25 s, each frame a little deeper).
+
+In contact the paper's rotation gains set the pace: a key tilted 10 deg on its keyway turns
+back at about 0.065 deg/s (L4, rx = -10 deg: 150 s of its 212). ``rotation_gain_scale``
+multiplies the ESC's rotation gains (``adaptive_esc``); with nothing felt the objective has
+no slope in rotation, so the larger gains act only in contact.
 
 Pure: no clock, no I/O; time, strain, the estimate and the measured tip are arguments.
 The safety envelope judges every command as before (``estac.control.safety``).
@@ -32,6 +40,7 @@ The safety envelope judges every command as before (``estac.control.safety``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, fields
@@ -39,7 +48,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
-_Y = 1  # theta's insertion axis
+from estac.control.esc import EscConfig
+
+_Y = 1
+_ROTATIONS = slice(3, 6)  # theta's insertion axis
 
 
 @dataclass(frozen=True)
@@ -56,6 +68,8 @@ class AdaptiveConfig:
     back_off_m: float = 0.001  # then the estimate retreats this far along the axis ...
     back_off_speed_m_s: float = 0.001  # ... at this speed
     max_back_offs: int = 4  # per run
+    retreat_px: float = 12.0  # a strain this high backs off at once: 80% of the 15 px abort
+    rotation_gain_scale: float = 3.0  # the ESC's rotation gains, times the paper's
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -65,6 +79,13 @@ class AdaptiveConfig:
                                  f"got {value}")
         if self.max_back_offs != int(self.max_back_offs):
             raise ValueError("AdaptiveConfig.max_back_offs must be a whole number")
+
+
+def adaptive_esc(esc: EscConfig, config: AdaptiveConfig) -> EscConfig:
+    """``esc`` with its rotation gains (alpha, beta, gamma) times ``rotation_gain_scale``."""
+    gain = np.array(esc.gain, dtype=float)
+    gain[_ROTATIONS] *= config.rotation_gain_scale
+    return dataclasses.replace(esc, gain=tuple(float(k) for k in gain))
 
 
 class ContactAdaptation:
@@ -79,6 +100,7 @@ class ContactAdaptation:
         self._retreat_left_m = 0.0
         self._felt_at_y_m: float | None = None  # where a strain was last felt, until passed
         self.back_offs = 0
+        self.retreats = 0  # back-offs for a strain of retreat_px or more
 
     @property
     def backing_off(self) -> bool:
@@ -105,6 +127,10 @@ class ContactAdaptation:
             step_m = min(self._retreat_left_m, c.back_off_speed_m_s * dt_s)
             self._retreat_left_m -= step_m
             delta[_Y] = -step_m
+        elif strain_px >= c.retreat_px:
+            self.retreats += 1
+            self._retreat_left_m = c.back_off_m
+            self._pressed.clear()
         elif self._wedged(t_s, strain_px, y_m):
             self.back_offs += 1
             self._retreat_left_m = c.back_off_m

@@ -3,8 +3,9 @@
 - ``esc``: the paper's extremum seeking controller (``estac.control.insertion``);
 - ``esc-search``: the same ESC with the spiral search on a stall (``estac.control.search``),
   beyond the paper;
-- ``esc-adaptive``: esc-search with the feed while nothing is felt and the back-off when
-  wedged (``estac.control.adaptive``), beyond the paper;
+- ``esc-adaptive``: esc-search with the feed while nothing is felt, the back-off when
+  wedged or strained, and rotation gains 3x the paper's (``estac.control.adaptive``), beyond
+  the paper;
 - ``cma``: the paper's CMA-ES baseline (``estac.control.cma_baseline``).
 
 Each entry runs one insertion on an arm and a tactile sensor from the start pose of
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 
 from numpy.typing import NDArray
 
-from estac.control.adaptive import AdaptiveConfig
+from estac.control.adaptive import AdaptiveConfig, adaptive_esc
 from estac.control.arm import Arm
 from estac.control.cma_baseline import CmaConfig, run_cma_baseline
 from estac.control.insertion import InsertionConfig, IterationSample, run_insertion
@@ -73,7 +74,9 @@ def run_esc_adaptive(
     arm: Arm, tactile: TactileSensor, config: InsertionConfig, task_frame: TaskFrame,
     callback: SampleCallback,
 ) -> ControllerRun:
-    adaptive = dataclasses.replace(config, search=SearchConfig(), adaptive=AdaptiveConfig())
+    adaptation = AdaptiveConfig()
+    adaptive = dataclasses.replace(config, esc=adaptive_esc(config.esc, adaptation),
+                                   search=SearchConfig(), adaptive=adaptation)
     return run_esc(arm, tactile, adaptive, task_frame, callback)
 
 

@@ -322,8 +322,9 @@ def group_stats(rows: Sequence[Row]) -> list[dict[str, object]]:
 BEYOND_THE_PAPER = {
     "esc-search": "the paper's ESC with our search on a stall (a twist sweep, then a "
                   "lateral spiral; control.search)",
-    "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt and "
-                    "a back-off when wedged (control.adaptive)",
+    "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt, "
+                    "a back-off when wedged or strained, and rotation gains 3x the paper's "
+                    "(control.adaptive)",
 }
 
 def simulation_notes(rows: Sequence[Row]) -> list[str]:

@@ -1,5 +1,6 @@
-"""esc-adaptive's feed and wedge back-off: when each acts, how far, and that the loop with
-them still commands only what the envelope allows and stops the arm."""
+"""esc-adaptive's feed, wedge and strain back-offs and rotation gains: when each acts, how
+far, and that the loop with them still commands only what the envelope allows and stops the
+arm."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ import control_fakes as fakes
 import numpy as np
 import pytest
 
-from estac.control.adaptive import AdaptiveConfig, ContactAdaptation
+from estac.control.adaptive import AdaptiveConfig, ContactAdaptation, adaptive_esc
 from estac.control.controllers import CONTROLLERS
+from estac.control.esc import EscConfig
 from estac.control.insertion import InsertionConfig, run_insertion
 from estac.control.safety import SafetyConfig, StopReason
 
@@ -87,6 +89,32 @@ def test_progress_under_strain_is_no_wedge() -> None:
     for k in range(300):  # 20 s pressing at 10 px, but the tip gains 0.1 mm/s
         y_hat += adaptation.shift(k * DT_S, 10.0, _theta(y_hat), _theta(1e-4 * k * DT_S))[1]
     assert adaptation.back_offs == 0 and y_hat == 0.0
+
+
+def test_a_strain_near_the_abort_backs_off_at_once_whatever_the_progress() -> None:
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    y_hat, shifts = _run(adaptation, 2.0, strain_px=config.retreat_px,
+                         tip_y_m=lambda y: y)  # the tip follows: no wedge
+    assert adaptation.retreats >= 1 and adaptation.back_offs == 0
+    assert shifts[0] == 0.0 and shifts[1] < 0.0  # from the next frame on
+    assert y_hat <= -config.back_off_m + 1e-12
+
+
+def test_just_below_the_retreat_strain_nothing_backs_off() -> None:
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    y_hat, _ = _run(adaptation, 2.0, strain_px=config.retreat_px - 0.1, tip_y_m=lambda y: y)
+    assert adaptation.retreats == 0 and y_hat == 0.0
+
+
+def test_adaptive_esc_scales_the_rotation_gains_only() -> None:
+    paper = EscConfig.paper()
+    scaled = adaptive_esc(paper, AdaptiveConfig(rotation_gain_scale=3.0))
+    assert scaled.gain[:3] == paper.gain[:3]
+    assert scaled.gain[3:] == pytest.approx([3.0 * k for k in paper.gain[3:]])
+    assert (scaled.dither_amplitude, scaled.dither_frequency_hz) == (
+        paper.dither_amplitude, paper.dither_frequency_hz)
 
 
 @pytest.mark.parametrize(("name", "value"), [("free_feed_m_s", 0.0), ("wedged_px", math.nan),
