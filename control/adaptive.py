@@ -34,6 +34,11 @@ back at about 0.065 deg/s (L4, rx = -10 deg: 150 s of its 212). ``rotation_gain_
 multiplies the ESC's rotation gains (``adaptive_esc``); with nothing felt the objective has
 no slope in rotation, so the larger gains act only in contact.
 
+On a stall it searches as esc-search does (``estac.control.search``), with ``SEARCH``: the
+stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm in that
+time), and the path holds where the tip found no face, which lets it move faster: the
+spiral at 0.5 mm/s, the twist sweep at 1 deg/s.
+
 Pure: no clock, no I/O; time, strain, the estimate and the measured tip are arguments.
 The safety envelope judges every command as before (``estac.control.safety``).
 """
@@ -49,9 +54,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estac.control.esc import EscConfig
+from estac.control.search import SearchConfig
 
 _Y = 1
 _ROTATIONS = slice(3, 6)  # theta's insertion axis
+
+
+# esc-adaptive's search on a stall: faster than esc-search's, for it holds where no face is felt
+SEARCH = SearchConfig(stall_window_s=10.0, speed_m_s=0.0005,
+                      twist_speed_rad_s=math.radians(1.0), hold_s=2.0)
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,8 @@
 - ``esc-search``: the same ESC with the spiral search on a stall (``estac.control.search``),
   beyond the paper;
 - ``esc-adaptive``: esc-search with the feed while nothing is felt, the back-off when
-  wedged or strained, and rotation gains 3x the paper's (``estac.control.adaptive``), beyond
-  the paper;
+  wedged or strained, rotation gains 3x the paper's and a faster search that holds where no
+  face is felt (``estac.control.adaptive``), beyond the paper;
 - ``cma``: the paper's CMA-ES baseline (``estac.control.cma_baseline``).
 
 Each entry runs one insertion on an arm and a tactile sensor from the start pose of
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from numpy.typing import NDArray
 
-from estac.control.adaptive import AdaptiveConfig, adaptive_esc
+from estac.control.adaptive import SEARCH, AdaptiveConfig, adaptive_esc
 from estac.control.arm import Arm
 from estac.control.cma_baseline import CmaConfig, run_cma_baseline
 from estac.control.insertion import InsertionConfig, IterationSample, run_insertion
@@ -76,7 +76,7 @@ def run_esc_adaptive(
 ) -> ControllerRun:
     adaptation = AdaptiveConfig()
     adaptive = dataclasses.replace(config, esc=adaptive_esc(config.esc, adaptation),
-                                   search=SearchConfig(), adaptive=adaptation)
+                                   search=SEARCH, adaptive=adaptation)
     return run_esc(arm, tactile, adaptive, task_frame, callback)
 
 

@@ -302,7 +302,8 @@ def run_insertion(
                 if search is None:
                     desired = esc.command(t_s)
                 else:
-                    offset = search.offset(t_s, esc.theta_hat, seen.strain_px)
+                    offset = search.offset(t_s, esc.theta_hat, seen.strain_px,
+                                           float(seen.theta_measured[1]))
                     esc.clip(*search.estimate_bounds(offset))
                     desired = esc.command(t_s) + offset
                 verdict = guarded.servo(desired, seen.strain_px, seen.age_s)

@@ -19,6 +19,16 @@ at about 0.3 mm/s). That progress ends the search, and the offset it had reached
 Strain ends it for good: a key already in its keyway, stalled on a pin, must not be turned
 or dragged (the strain abort would stop the run).
 
+With ``hold_s`` (esc-adaptive), the path also holds still where the tip found no face: a
+frame with no strain with the measured tip ``face_margin_m`` deeper than it got the last
+time the face was felt. On a face each bottom of the insertion dither (0.7 Hz) shows a
+strain and goes no deeper; over the opening the tip goes deeper with none, a second or so
+before the ESC's estimate has gained enough to end the search. Held there for ``hold_s``,
+the ESC pushes the tip in; without progress the path goes on, and only a strain felt again
+(the face found again) lets it hold once more, so a face that slopes down into the opening
+costs one hold per touch at most. The holds let the path move faster than the ESC's
+engagement alone allows.
+
 The lateral travel is bounded, search and ESC together, to ``max_travel_m`` from the start
 (:meth:`SpiralSearch.estimate_bounds`): a search that has moved the tip onto a face sloping
 away from the opening (L2's raised keyhole) leaves the ESC to follow the slope, and
@@ -55,12 +65,17 @@ class SearchConfig:
     twist_speed_rad_s: float = math.radians(0.5)  # ~8 s across a keyway's +-2 deg of play
     contact_px: float = 6.0  # strain that ends searching: twice the dead band
     max_travel_m: float = 0.0045  # lateral (x, z) reach from the start: the spiral and 1 mm
+    hold_s: float = 0.0  # the path holds this long where no face was felt (0: never holds)
+    face_margin_m: float = 0.00005  # ... the tip this much deeper than it got on the face
 
     def __post_init__(self) -> None:
         for item in fields(self):
             value = getattr(self, item.name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"SearchConfig.{item.name} must be finite and > 0, got {value}")
+            may_be_zero = item.name == "hold_s"
+            if not (math.isfinite(value) and (value > 0.0 or (may_be_zero and value == 0.0))):
+                bound = ">= 0" if may_be_zero else "> 0"
+                raise ValueError(f"SearchConfig.{item.name} must be finite and {bound}, "
+                                 f"got {value}")
         if self.pitch_m > self.max_radius_m:
             raise ValueError("SearchConfig.pitch_m must not exceed max_radius_m")
         if self.max_travel_m < self.max_radius_m:
@@ -114,18 +129,25 @@ class SpiralSearch:
         self._t_prev_s: float | None = None  # last sample while searching
         self._stall_y_m = 0.0
         self._disabled = False  # a contact ended the search for good
+        self._face_y_m: float | None = None  # the tip's deepest, the last time a strain was felt
+        self._pressing = False  # whether the last frame felt a strain
+        self._hold_until_s: float | None = None  # the path holds until then (no face was felt)
         self.searches = 0  # how many stalls have started a search
+        self.holds = 0  # how often the path held where no face was felt
 
     @property
     def searching(self) -> bool:
         return self._t_prev_s is not None
 
-    def offset(self, t_s: float, theta_hat: NDArray, strain_px: float) -> NDArray:
-        """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate and the
-        strain just measured. Times must not decrease."""
+    def offset(self, t_s: float, theta_hat: NDArray, strain_px: float,
+               tip_y_m: float = math.nan) -> NDArray:
+        """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate, the
+        strain just measured and the measured tip along the axis (NaN: unknown, never holds).
+        Times must not decrease."""
         y_m = float(theta_hat[_Y])
         if self._disabled:
             return self._centre.copy()
+        face_missing = self._face_missing(strain_px, tip_y_m)
         if self._t_prev_s is None:
             if strain_px > self.config.contact_px:
                 self._history.clear()  # a stall while pressing on something is no hover
@@ -139,9 +161,27 @@ class SpiralSearch:
             self._stop()
             self._disabled = True
         else:
-            self._path_s += t_s - self._t_prev_s
+            if face_missing and self.config.hold_s > 0.0:
+                self._hold_until_s = t_s + self.config.hold_s
+                self._face_y_m = None  # held once: a strain felt again re-arms the hold
+                self.holds += 1
+            if self._hold_until_s is None or t_s >= self._hold_until_s:
+                self._hold_until_s = None
+                self._path_s += t_s - self._t_prev_s
             self._t_prev_s = t_s
         return self._along_path()
+
+    def _face_missing(self, strain_px: float, tip_y_m: float) -> bool:
+        """Whether this frame finds no face where one was last felt; tracks the face's depth."""
+        if not math.isfinite(tip_y_m):
+            return False
+        if strain_px > 0.0:  # on the face: its depth is the deepest the tip got this time
+            pressing = self._pressing and self._face_y_m is not None
+            self._face_y_m = max(self._face_y_m, tip_y_m) if pressing else tip_y_m
+            self._pressing = True
+            return False
+        self._pressing = False
+        return self._face_y_m is not None and tip_y_m > self._face_y_m + self.config.face_margin_m
 
     def estimate_bounds(self, offset: NDArray) -> tuple[NDArray, NDArray]:
         """(lower, upper) (6,) for the ESC's estimate, so that the estimate plus ``offset``
@@ -154,6 +194,7 @@ class SpiralSearch:
 
     def _stop(self) -> None:
         self._t_prev_s = None
+        self._hold_until_s = None
         self._history.clear()
 
     def _watch(self, t_s: float, y_m: float) -> None:

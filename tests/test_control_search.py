@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from control_fakes import DecodingStrain, FakeArm, FakeTactile, HoleWorld, task_frame
 
+from estac.control.adaptive import SEARCH
 from estac.control.insertion import InsertionConfig, run_insertion
 from estac.control.safety import StopReason
 from estac.control.search import SearchConfig, SpiralSearch, spiral_offset_m, twist_offset_rad
@@ -100,6 +101,44 @@ def test_contact_returns_to_the_centre_and_ends_the_search_for_good():
     assert search.searches == 1 and not after.any()
 
 
+def _stall_on_a_face(search, config, dt, face_y_m=0.0009):
+    """A stall on a face: the insertion dither (0.7 Hz) bottoms on it with a strain each time;
+    returns the times and the measured tip's depths after the search has begun."""
+    t = np.arange(0.0, config.stall_window_s + 5.0, dt)
+    tip_y = np.minimum(0.0006 + 0.0005 * np.sin(2 * math.pi * 0.7 * t), face_y_m)
+    theta = np.zeros(6)
+    theta[1] = 0.0004
+    for t_s, y_m in zip(t, tip_y, strict=True):  # the gel feels the face 0.1 mm before it
+        search.offset(t_s, theta, 3.5 if y_m >= face_y_m - 0.0001 else 0.0, y_m)
+    assert search.searching
+    return t[-1], theta
+
+
+def test_deeper_than_the_face_with_no_strain_holds_the_path_then_it_goes_on():
+    config = SearchConfig(hold_s=2.0)
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t_s, theta = _stall_on_a_face(search, config, dt)
+    before = search.offset(t_s + dt, theta, 0.0, 0.0004)  # above the face: the path moves
+    moving = search.offset(t_s + 2 * dt, theta, 0.0, 0.0009)  # at the face, unfelt: moves on
+    assert np.abs(moving - before).max() > 0 and search.holds == 0
+    held = [search.offset(t_s + k * dt, theta, 0.0, 0.001) for k in range(3, 31)]  # 1.9 s
+    assert search.holds == 1
+    np.testing.assert_array_equal(held, np.repeat([held[0]], len(held), axis=0))
+    later = [search.offset(t_s + k * dt, theta, 0.0, 0.001) for k in range(33, 40)]
+    assert np.abs(later[-1] - held[0]).max() > 0  # no progress after hold_s: it goes on ...
+    assert search.holds == 1  # ... and holds again only once a face has been felt again
+
+
+def test_without_hold_s_the_path_never_holds():
+    config = SearchConfig()
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t_s, theta = _stall_on_a_face(search, config, dt)
+    path = [search.offset(t_s + k * dt, theta, 0.0, 0.001) for k in range(1, 20)]
+    assert search.holds == 0 and np.abs(path[-1] - path[0]).max() > 0
+
+
 def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
     r, v = math.radians(12), math.radians(0.5)
     assert twist_offset_rad(0.0, r, v) == 0.0
@@ -113,7 +152,7 @@ def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
 @pytest.mark.parametrize(
     ("name", "value"),
     [("stall_window_s", 0.0), ("progress_m", -1e-4), ("pitch_m", math.nan), ("speed_m_s", 0.0),
-     ("pitch_m", 0.01), ("max_travel_m", 0.003)],
+     ("pitch_m", 0.01), ("max_travel_m", 0.003), ("hold_s", -1.0), ("hold_s", math.inf)],
 )  # fmt: skip
 def test_config_validation_names_the_field(name, value):
     with pytest.raises(ValueError, match=name):
@@ -142,6 +181,15 @@ def test_the_search_finds_the_hole_off_a_flat_face_and_the_arm_stops():
     assert result.reason is StopReason.SUCCESS
     assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
     assert result.strain_px.max() < 15.0
+    assert arm.calls[-1] == "stop"
+
+
+def test_esc_adaptive_faster_search_finds_the_hole_off_a_flat_face_sooner():
+    slow, _, _ = _run_on_flat_face(SearchConfig())
+    result, world, arm = _run_on_flat_face(SEARCH)
+    assert result.reason is StopReason.SUCCESS
+    assert abs(world.theta_tip[0] - world.x_hole_m) <= world.clearance_m
+    assert result.t_s[-1] < slow.t_s[-1]
     assert arm.calls[-1] == "stop"
 
 
