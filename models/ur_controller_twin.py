@@ -38,6 +38,7 @@ from __future__ import annotations
 import enum
 import ipaddress
 import logging
+import math
 import selectors
 import socket
 import threading
@@ -195,6 +196,7 @@ class URControllerTwin:
         self._listeners: list[socket.socket] = []
         self._sessions: dict[socket.socket, _Session] = {}
         self._sessions_lock = threading.Lock()
+        self._link_down_until_s = -math.inf  # a network loss: no client gets through until then
         self._requests: deque[Callable[[], None]] = deque()
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
@@ -342,11 +344,17 @@ class URControllerTwin:
         with self._lock:
             self._state_latency_s = float(latency_s)
 
-    def disconnect_clients(self, timeout_s: float = JOIN_TIMEOUT_S) -> None:
-        """Close every client connection (the listeners stay), as a network loss would."""
+    def disconnect_clients(self, outage_s: float = 0.0,
+                           timeout_s: float = JOIN_TIMEOUT_S) -> None:
+        """Close every client connection, as a network loss would, and for ``outage_s``
+        (``math.inf``: for good) close each new one as soon as it arrives, so that a client's
+        automatic reconnect finds the link still down. The listeners stay."""
+        if not outage_s >= 0.0:
+            raise ValueError(f"outage_s must be >= 0, got {outage_s}")
         done = threading.Event()
 
         def close_all() -> None:
+            self._link_down_until_s = self.time_s() + outage_s
             with self._sessions_lock:
                 sessions = list(self._sessions.values())
             for session in sessions:
@@ -570,6 +578,10 @@ class URControllerTwin:
         try:
             sock, _ = listener.accept()
         except (BlockingIOError, OSError):
+            return
+        if self.time_s() < self._link_down_until_s:
+            log.debug("UR twin: %s client refused on %s (network loss)", kind, self.host)
+            sock.close()
             return
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -14,9 +14,9 @@ is. It serves until SIGINT or SIGTERM, then writes the world's ground truth to
 the controller received to ``--command-log``.
 
 Faults (``--fault``, repeatable), seconds after the first servoL: ``protective-stop@T``,
-``disconnect@T``, ``program-stop@T``, ``latency:MS@T`` (robot state delivered MS ms late),
-``frozen-tcp@T`` (the reported TCP stops updating), ``gel-stall@T`` (the gel stream sends no
-more frames).
+``disconnect@T`` (the network is lost for good), ``program-stop@T``, ``latency:MS@T`` (robot
+state delivered MS ms late), ``frozen-tcp@T`` (the reported TCP stops updating),
+``gel-stall@T`` (the gel stream sends no more frames).
 
 Example::
 
@@ -185,7 +185,7 @@ class ServingTwin:
         c = self.controller
         return {
             "protective-stop": lambda f: c.protective_stop(),
-            "disconnect": lambda f: c.disconnect_clients(),
+            "disconnect": lambda f: c.disconnect_clients(outage_s=math.inf),
             "program-stop": lambda f: c.program_stop(),
             "latency": lambda f: c.set_state_latency(1e-3 * f.latency_ms),
             "frozen-tcp": lambda f: c.freeze_tcp(),

@@ -537,6 +537,23 @@ def test_disconnect_clients_closes_every_connection_and_keeps_serving() -> None:
             pass
 
 
+def test_during_a_network_outage_reconnects_are_closed_until_it_ends() -> None:
+    with _twin(KinematicTool(START_POSE)) as twin:
+        twin.disconnect_clients(outage_s=0.5)
+        with socket.create_connection((twin.host, RTDE_PORT), timeout=3.0) as refused:
+            refused.settimeout(3.0)
+            assert refused.recv(4096) == b""  # closed on arrival: the link is still down
+        assert twin.connection_count == 0
+        time.sleep(0.5)
+        with socket.create_connection((twin.host, RTDE_PORT), timeout=3.0):
+            _wait_until(lambda: twin.connection_count == 1, what="a client after the outage")
+
+
+def test_an_outage_must_not_be_negative() -> None:
+    with _twin(KinematicTool(START_POSE)) as twin, pytest.raises(ValueError, match="outage_s"):
+        twin.disconnect_clients(outage_s=-1.0)
+
+
 # ---------------------------------------------------------------- (2) the real ur_rtde client
 
 
