@@ -128,8 +128,8 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
     Preset("cma", "the CMA-ES baseline, per lock: rx, rz +-2/5 deg",
            LOCK_IDS, _perturbations(("rx", "rz"), paper_results.CMA_ROTATIONS_DEG),
            paper_results.ONE_AXIS_TRIALS_PER_CELL, controller="cma"),
-    Preset("automate-100", "vision-initialised, every AutoMate assembly present, chamfered",
-           None, ("vision",), 1),
+    Preset("automate-100", "vision-initialised, every AutoMate assembly present, chamfered "
+           "and not", None, ("vision",), 1, chamfered_and_not=True),
     Preset("smoke", "CI: 00296 vision-initialised and L4 aligned, 60 s each",
            ("00296", "L4"), ("vision",), 1, max_time_s=60.0, lock_inits=("aligned",)),
 )}

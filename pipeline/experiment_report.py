@@ -222,7 +222,10 @@ SUMMARY_SELECTIONS: dict[str, dict[str, Callable[[Row], bool]]] = {
         "vision assemblies not chamfered (Ours-NC)": _assembly(False),
     },
     "cma": {"cma": lambda row: True},
-    "automate-100": {"vision assemblies chamfered (Ours)": _assembly(True)},
+    "automate-100": {
+        "vision assemblies chamfered (Ours)": _assembly(True),
+        "vision assemblies not chamfered (Ours-NC)": _assembly(False),
+    },
 }
 
 
