@@ -161,6 +161,9 @@ def replay_recording(
     spec = metadata.get("spec", {})
     images = [image for _, image in recording.images("/tactile/image")] \
         if "/tactile/image" in recording.messages else []
+    felt_for = sum(int(m.get("tactile_frames", 0)) for _, m in recording.messages.get("/events", [])
+                   if m.get("phase") == "approached")
+    images = images[felt_for:]  # the approach's frames: its own reference, not the insertion's
     logged = np.array([m["strain_px"] for _, m in recording.messages.get("/insertion", [])])
     figures: dict[str, object] = {"kind": "mcap", "path": str(path),
                                   "truncated": recording.truncated,

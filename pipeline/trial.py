@@ -3,7 +3,8 @@
 Phases: **vision** (read an RGB-D frame, segment, estimate ``T_cam_target``; skipped for
 the ``aligned``/``random6dof``/``perturb`` starts, which need ground truth and so exist only
 in simulation), **start pose** (the held tip on the opening, ``estac.perception.start_pose``),
-**approach** (guarded moves: 20 mm back along the axis, then the start), **insert** (the ESC
+**approach** (guarded moves: 20 mm back along the axis, then the start; a vision start's last
+5 mm felt for, ``estac.control.approach``), **insert** (the ESC
 or the CMA-ES baseline, ``control``), **judge** (ground truth, simulation only).
 
 Only :class:`Devices` differs between simulation and hardware (``estac.pipeline.devices``).
@@ -11,6 +12,7 @@ Only :class:`Devices` differs between simulation and hardware (``estac.pipeline.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import re
@@ -21,10 +23,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from estac.control.approach import ContactGuard, feel_to_start
 from estac.control.controllers import CONTROLLERS
-from estac.control.insertion import InsertionConfig, IterationSample
+from estac.control.insertion import InsertionConfig, IterationSample, StrainSource
 from estac.control.safety import GuardedArm, SafetyConfig, SafetyEnvelope, StopReason
-from estac.core.frames import TaskFrame, matrix_to_ur_pose
+from estac.core.frames import TaskFrame, matrix_to_ur_pose, theta_to_matrix
 from estac.models.catalogue import InsertionObject
 from estac.perception.metrics import pose_error
 from estac.perception.plausibility import check_estimate, target_radius_m
@@ -48,6 +51,7 @@ RANDOM_ROTATION_RAD = math.radians(10.0)  # ... and +-10 deg about each axis
 PRE_APPROACH_M = 0.02  # the approach stops this far back along the axis before the start
 APPROACH_SPEED_M_S = 0.02
 FINAL_APPROACH_SPEED_M_S = 0.005
+CONTACT_GUARD = ContactGuard()  # a vision start's last 5 mm, felt for in 0.2 mm steps
 START_CLEARANCE_M = 0.0005  # perturbed starts rest at least this far from the target ...
 STANDOFF_STEP_M = 0.00025  # ... found by backing off along the axis in these steps ...
 MAX_STANDOFF_M = 0.015  # ... up to this far
@@ -244,6 +248,7 @@ class StartPlan:
     task_frame: TaskFrame  # theta = 0 at the start pose, +y along the insertion
     standoff_m: float  # how far the start tip is out of the (estimated) mouth, along the axis
     vision_error: dict[str, float] | None  # te_mm, re_deg where ground truth exists
+    feel_for_contact: bool = False  # the approach's last millimetres feel for the target
 
 
 def plan_start(
@@ -259,7 +264,7 @@ def plan_start(
         at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
         theta = np.array([0.0, -spec.standoff_m, 0.0, 0.0, 0.0, 0.0])
         frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
-        return StartPlan(frame, spec.standoff_m, error)
+        return StartPlan(frame, spec.standoff_m, error, feel_for_contact=True)
     T_base_opening = devices.ground_truth_T_base_opening()
     if T_base_opening is None:
         raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
@@ -294,16 +299,41 @@ def start_standoff_m(
     raise ValueError(f"no start within {MAX_STANDOFF_M * 1e3:.0f} mm of the mouth is clear")
 
 
-def approach(devices: Devices, frame: TaskFrame, progress: Progress) -> None:
-    """Guarded moves to the start: first ``PRE_APPROACH_M`` back along the axis, then in."""
+def approach(devices: Devices, plan: StartPlan, spec: TrialSpec, progress: Progress) -> StartPlan:
+    """Guarded moves to the start: first ``PRE_APPROACH_M`` back along the axis, then in.
+
+    A vision start's last ``CONTACT_GUARD.guard_m`` is felt for (``estac.control.approach``):
+    where the gel touches the target first, the start moves back to the step before, and the
+    opening is taken where it was touched (the stand-off is then that one step). Perturbed
+    starts are clear of the target by construction and go straight in."""
     progress("approach", {})
-    guarded = GuardedArm(devices.arm, SafetyEnvelope(), frame)
-    moves = ((PRE_APPROACH_M, APPROACH_SPEED_M_S), (0.0, FINAL_APPROACH_SPEED_M_S))
+    guarded = GuardedArm(devices.arm, SafetyEnvelope(), plan.task_frame)
+    guard_m = CONTACT_GUARD.guard_m if plan.feel_for_contact else 0.0
+    moves = ((PRE_APPROACH_M, APPROACH_SPEED_M_S), (guard_m, FINAL_APPROACH_SPEED_M_S))
     for back_m, speed_m_s in moves:
         verdict = guarded.approach(np.array([0.0, -back_m, 0.0, 0.0, 0.0, 0.0]), speed_m_s)
         if not verdict.allowed:
             assert verdict.reason is not None
             raise RuntimeError(f"approach refused by the safety envelope: {verdict.reason.value}")
+    if not plan.feel_for_contact:
+        return plan
+    tracker = insertion_config(1.0, spec)  # the insertion's tracker settings
+    source = StrainSource(devices.tactile, tracker.strain_factory(), tracker.read_timeout_s)
+    try:
+        felt = feel_to_start(guarded, source, CONTACT_GUARD)
+    finally:
+        devices.arm.stop()
+    progress("approached", {
+        "tactile_frames": felt.frames, "strain_px": felt.strain_px,
+        "felt_mm": None if felt.felt_y_m is None else felt.felt_y_m * 1e3,
+    })
+    if felt.felt_y_m is None:
+        return plan
+    log.info("approach felt the target %.1f mm before the vision start", -felt.felt_y_m * 1e3)
+    frame = plan.task_frame
+    T_base_start = frame.T_base_task @ theta_to_matrix(np.array([0, felt.start_y_m, 0, 0, 0, 0]))
+    return dataclasses.replace(plan, task_frame=TaskFrame(T_base_start, frame.T_task_tcp0),
+                               standoff_m=felt.felt_y_m - felt.start_y_m)
 
 
 def _insert(
@@ -352,7 +382,7 @@ def run_trial(
         "T_base_task": plan.task_frame.T_base_task,
         "T_task_tcp0": plan.task_frame.T_task_tcp0,
     })
-    approach(devices, plan.task_frame, report)
+    plan = approach(devices, plan, spec, report)
     t_start_s = devices.tactile.clock_s()
     true_depth_m: list[float] = []  # ground truth per sample, for the figure (twin only)
 

@@ -164,7 +164,7 @@ def test_the_json_keeps_the_controllers_claim_and_the_judges_verdict_apart(
     start = np.array([0.5, 0.1, 0.25, 0.0, math.pi, 0.0])
     frame = TaskFrame.from_start_pose(start, np.array([0.0, 0.0, -1.0]))
     monkeypatch.setattr(trial, "plan_start", lambda *args: StartPlan(frame, 0.0, None))
-    monkeypatch.setattr(trial, "approach", lambda *args: None)
+    monkeypatch.setattr(trial, "approach", lambda devices, plan, *args: plan)
     claim = (StopReason.SUCCESS, {"strain_px": np.zeros(1)})
     monkeypatch.setattr(trial, "_insert", lambda *args: claim)
     devices = SimpleNamespace(
@@ -302,7 +302,9 @@ def test_vision_initialised_insertion_of_an_automate_part_records_everything(cap
 
     assert replay_main([str(record), "--json"]) == 0
     replay = json.loads(capsys.readouterr().out)
-    assert replay["tactile_frames"] == len(frames) and replay["strain_px_abs_diff_max"] < 0.5
+    (approached,) = [m for _, m in recording.messages["/events"] if m["phase"] == "approached"]
+    insertion_frames = len(frames) - approached["tactile_frames"]  # after the felt approach's
+    assert replay["tactile_frames"] == insertion_frames and replay["strain_px_abs_diff_max"] < 0.5
     assert replay["vision"]["te_mm_vs_logged"] < 0.5
     assert replay["result"]["success"] is True
 
@@ -433,6 +435,28 @@ def test_an_implausible_pose_estimate_is_refused_before_any_motion(
     assert error[-1].startswith("estac-pipeline: error: ") and needle in error[-1]
     commands = [m["kind"] for _, m in read_recording(record).messages.get("/arm/command", [])]
     assert not {"move_to", "servo"} & set(commands)
+
+
+def test_a_vision_start_estimated_into_the_face_is_felt_and_starts_clear(capsys, tmp_path):
+    """A real cell's errors put this L1 start (seed 1192737200) about 3 mm into the lock's
+    face. A blind approach left the tip pressed there, and the insertion's first second ended
+    in a strain abort (22 px); the felt approach stops at the touch and starts one step back,
+    and the recording still replays (the approach's frames are not the insertion's)."""
+    record = tmp_path / "felt.mcap"
+    main(["--object", "L1", "--init", "vision", "--seed", "1192737200", "--sensor-errors",
+          "--controller", "esc-adaptive", "--max-time-s", "3", "--record", str(record),
+          "--json"])
+    result = json.loads(capsys.readouterr().out)
+    recording = read_recording(record)
+    (felt,) = [m for _, m in recording.messages["/events"] if m["phase"] == "approached"]
+    assert felt["felt_mm"] < -1.0 and felt["strain_px"] > 0.0
+    assert result["stop_reason"] == "timeout"
+    assert result["max_strain_px"] < PAPER_STRAIN_LIMITS.abort_px
+    assert recording.messages["/insertion"][0][1]["strain_px"] == 0.0  # started clear
+    from estac.pipeline.replay import main as replay_main
+
+    assert replay_main([str(record), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["strain_px_abs_diff_max"] <= 0.01
 
 
 def test_sensor_errors_put_the_vision_start_millimetres_off(capsys):
