@@ -32,7 +32,8 @@ abort (L4 started at rz = -10 deg: 6 to 15 px over 25 s, each frame a little dee
 In contact the paper's rotation gains set the pace: a key tilted 10 deg on its keyway turns
 back at about 0.065 deg/s (L4, rx = -10 deg: 150 s of its 212). ``rotation_gain_scale``
 multiplies the ESC's rotation gains (``adaptive_esc``); with nothing felt the objective has
-no slope in rotation, so the larger gains act only in contact.
+no slope in rotation, so the larger gains act only in contact. At 6x a tilted key comes
+back about 20% sooner than at 3x; at 10x the strain overshot to an abort (docs/decisions.md).
 
 On a stall it searches as esc-search does (``estac.control.search``), with ``SEARCH``: the
 stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm in that
@@ -80,7 +81,7 @@ class AdaptiveConfig:
     back_off_speed_m_s: float = 0.001  # ... at this speed
     max_back_offs: int = 4  # per run
     retreat_px: float = 12.0  # a strain this high backs off at once: 80% of the 15 px abort
-    rotation_gain_scale: float = 3.0  # the ESC's rotation gains, times the paper's
+    rotation_gain_scale: float = 6.0  # the ESC's rotation gains, times the paper's
 
     def __post_init__(self) -> None:
         for item in fields(self):

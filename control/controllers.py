@@ -4,7 +4,7 @@
 - ``esc-search``: the same ESC with the spiral search on a stall (``estac.control.search``),
   beyond the paper;
 - ``esc-adaptive``: esc-search with the feed while nothing is felt, the back-off when
-  wedged or strained, rotation gains 3x the paper's and a faster search that holds where no
+  wedged or strained, rotation gains 6x the paper's and a faster search that holds where no
   face is felt (``estac.control.adaptive``), beyond the paper;
 - ``cma``: the paper's CMA-ES baseline (``estac.control.cma_baseline``).
 

@@ -326,7 +326,7 @@ BEYOND_THE_PAPER = {
     "esc-search": "the paper's ESC with our search on a stall (a twist sweep, then a "
                   "lateral spiral; control.search)",
     "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt, "
-                    "a back-off when wedged or strained, and rotation gains 3x the paper's "
+                    "a back-off when wedged or strained, and rotation gains 6x the paper's "
                     "(control.adaptive)",
 }
 
