@@ -17,8 +17,16 @@ A felt strain stops the feed, and the ESC's own gradient step alone acts, as the
 ``resume_m`` deeper than where the strain was felt: past the pin or edge it met. Resumed at
 once, it pressed the tip back onto a flat face each time the strain fell below the dead band;
 the strain then rose over the search's contact level and ended the search for good (L3,
-started 2.5 mm off: a timeout, where esc-search inserts). The ESC's dither, filters and gains
-are the paper's and run throughout.
+started 2.5 mm off: a timeout, where esc-search inserts). The ESC's dither and filters are the
+paper's and run throughout.
+
+Once the tip is in the opening, the walls it rubs show a strain of a few pixels at nearly
+every frame, so the rule above stopped the feed for the whole keyway: the ESC alone then went
+on at its 0.1-0.15 mm/s (L4, 2 mm off: 135 s for the last 16 mm, of 200 s). The tip is taken
+to be *engaged* once it is ``engaged_m`` (2 mm) deeper than where it first felt a strain: past
+the face, its slope and the chamfer. Engaged, the feed goes on while the strain stays below
+``engaged_feed_px`` (twice the dead band, the search's contact level), the lead bound still
+holding: a pin or a wedge that stops the tip stops the feed within ``max_lead_m``.
 
 A wedged key (the paper's L1 failures: held by an edge, strain high, no way forward) is
 detected as a strain of at least ``wedged_px`` while the measured tip gains less than
@@ -34,11 +42,17 @@ back at about 0.065 deg/s (L4, rx = -10 deg: 150 s of its 212). ``rotation_gain_
 multiplies the ESC's rotation gains (``adaptive_esc``); with nothing felt the objective has
 no slope in rotation, so the larger gains act only in contact. At 6x a tilted key comes
 back about 20% sooner than at 3x; at 10x the strain overshot to an abort (docs/decisions.md).
+The lateral gains stay the paper's. Larger, the ESC followed a face that slopes toward the
+opening (L1, L4) down into it sooner, but it followed L2's raised keyhole away from the
+opening as fast (at 3x, keys twisted on it slid off before the twist sweep began), and in the
+tests' fake hole 2x drove the tip into the walls to the strain abort (docs/decisions.md).
 
 On a stall it searches as esc-search does (``estac.control.search``), with ``SEARCH``: the
 stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm in that
 time), and the path holds where the tip found no face, which lets it move faster: the
-spiral at 0.5 mm/s, the twist sweep at 1 deg/s.
+spiral at 0.5 mm/s, the twist sweep at 1 deg/s. A strain met on the spiral keeps the offset
+it reached (``keep_spiral_contact``): there the tip has found the opening's edge, and going
+back to the centre threw the find away (L4, 2.5 mm off: a timeout, 250 s with it).
 
 Pure: no clock, no I/O; time, strain, the estimate and the measured tip are arguments.
 The safety envelope judges every command as before (``estac.control.safety``).
@@ -58,12 +72,12 @@ from estac.control.esc import EscConfig
 from estac.control.search import SearchConfig
 
 _Y = 1
-_ROTATIONS = slice(3, 6)  # theta's insertion axis
+_ROTATIONS = slice(3, 6)
 
 
 # esc-adaptive's search on a stall: faster than esc-search's, for it holds where no face is felt
 SEARCH = SearchConfig(stall_window_s=10.0, speed_m_s=0.0005,
-                      twist_speed_rad_s=math.radians(1.0), hold_s=2.0)
+                      twist_speed_rad_s=math.radians(1.0), hold_s=2.0, keep_spiral_contact=True)
 
 
 @dataclass(frozen=True)
@@ -82,6 +96,8 @@ class AdaptiveConfig:
     max_back_offs: int = 4  # per run
     retreat_px: float = 12.0  # a strain this high backs off at once: 80% of the 15 px abort
     rotation_gain_scale: float = 6.0  # the ESC's rotation gains, times the paper's
+    engaged_m: float = 0.002  # engaged: the tip this far past where it first felt a strain ...
+    engaged_feed_px: float = 6.0  # ... where the feed goes on under strains below this
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -111,6 +127,8 @@ class ContactAdaptation:
         self._pressed: deque[tuple[float, float]] = deque()  # (t_s, measured y) while pressed
         self._retreat_left_m = 0.0
         self._felt_at_y_m: float | None = None  # where a strain was last felt, until passed
+        self._first_felt_y_m: float | None = None  # where a strain was first felt
+        self._engaged = False  # the tip engaged_m past that, at the last frame
         self.back_offs = 0
         self.retreats = 0  # back-offs for a strain of retreat_px or more
 
@@ -130,6 +148,10 @@ class ContactAdaptation:
         delta = np.zeros(6)
         y_hat_m, y_m = float(theta_hat[_Y]), float(theta_measured[_Y])
         c = self.config
+        if strain_px > 0.0 and math.isfinite(y_m) and self._first_felt_y_m is None:
+            self._first_felt_y_m = y_m
+        first = self._first_felt_y_m
+        self._engaged = first is not None and math.isfinite(y_m) and y_m >= first + c.engaged_m
         if strain_px > 0.0 and math.isfinite(y_m):
             felt = self._felt_at_y_m
             self._felt_at_y_m = y_m if felt is None else max(felt, y_m)
@@ -147,10 +169,16 @@ class ContactAdaptation:
             self.back_offs += 1
             self._retreat_left_m = c.back_off_m
             self._pressed.clear()
-        elif (self._felt_at_y_m is None and y_hat_m - y_m <= c.max_lead_m
-              and y_hat_m < self._depth_m):
-            delta[_Y] = min(c.free_feed_m_s * dt_s, self._depth_m - y_hat_m)
+        elif y_hat_m - y_m <= c.max_lead_m and y_hat_m < self._depth_m:
+            delta[_Y] = min(self._feed_m_s(strain_px) * dt_s, self._depth_m - y_hat_m)
         return delta
+
+    def _feed_m_s(self, strain_px: float) -> float:
+        """The feed's speed: free while nothing is felt, and once engaged under light strain."""
+        c = self.config
+        if self._felt_at_y_m is None:
+            return c.free_feed_m_s
+        return c.free_feed_m_s if self._engaged and strain_px < c.engaged_feed_px else 0.0
 
     def _wedged(self, t_s: float, strain_px: float, y_m: float) -> bool:
         c = self.config

@@ -17,7 +17,10 @@ position, out to 3.5 mm and back, and so on; each slowly enough for the ESC to p
 in once it is aligned with the opening (there nothing resists, so the estimate advances again
 at about 0.3 mm/s). That progress ends the search, and the offset it had reached is kept.
 Strain ends it for good: a key already in its keyway, stalled on a pin, must not be turned
-or dragged (the strain abort would stop the run).
+or dragged (the strain abort would stop the run). With ``keep_spiral_contact``
+(esc-adaptive), a strain met on the spiral instead ends the search where it is, as progress
+does: on a face, a strain the lateral path meets is the opening's edge; a later stall
+searches again around it.
 
 With ``hold_s`` (esc-adaptive), the path also holds still where the tip found no face: a
 frame with no strain with the measured tip ``face_margin_m`` deeper than it got the last
@@ -67,11 +70,12 @@ class SearchConfig:
     max_travel_m: float = 0.0045  # lateral (x, z) reach from the start: the spiral and 1 mm
     hold_s: float = 0.0  # the path holds this long where no face was felt (0: never holds)
     face_margin_m: float = 0.00005  # ... the tip this much deeper than it got on the face
+    keep_spiral_contact: bool = False  # a strain met on the spiral keeps the offset reached
 
     def __post_init__(self) -> None:
         for item in fields(self):
             value = getattr(self, item.name)
-            may_be_zero = item.name == "hold_s"
+            may_be_zero = item.name in ("hold_s", "keep_spiral_contact")
             if not (math.isfinite(value) and (value > 0.0 or (may_be_zero and value == 0.0))):
                 bound = ">= 0" if may_be_zero else "> 0"
                 raise ValueError(f"SearchConfig.{item.name} must be finite and {bound}, "
@@ -156,6 +160,9 @@ class SpiralSearch:
         elif y_m > self._stall_y_m + self.config.progress_m:  # engaged: keep where it is
             self._centre, self._path_s = self._along_path(), 0.0
             self._stop()
+        elif strain_px > self.config.contact_px and self._keeps_contact():
+            self._centre, self._path_s = self._along_path(), 0.0  # the opening's edge, met
+            self._stop()
         elif strain_px > self.config.contact_px:  # touching: back to the centre, and done
             self._path_s = 0.0
             self._stop()
@@ -211,12 +218,22 @@ class SpiralSearch:
             self._stall_y_m = max(ys)
             self.searches += 1
 
-    def _along_path(self) -> NDArray:
-        """The centre plus the path at its clock: a twist sweep, then a spiral, repeated."""
+    def _keeps_contact(self) -> bool:
+        """Whether a strain met now keeps the offset: on the spiral, with keep_spiral_contact."""
+        elapsed_s, sweep_s = self._phase_s()
+        return self.config.keep_spiral_contact and elapsed_s >= sweep_s
+
+    def _phase_s(self) -> tuple[float, float]:
+        """(time into the path's present cycle, the twist sweep's length in it)."""
         c = self.config
         sweep_s = 4.0 * c.twist_range_rad / c.twist_speed_rad_s
         spiral_s = 2.0 * c.max_radius_m**2 / (2.0 * c.pitch_m / (2.0 * math.pi)) / c.speed_m_s
-        elapsed_s = math.fmod(self._path_s, sweep_s + spiral_s)
+        return math.fmod(self._path_s, sweep_s + spiral_s), sweep_s
+
+    def _along_path(self) -> NDArray:
+        """The centre plus the path at its clock: a twist sweep, then a spiral, repeated."""
+        c = self.config
+        elapsed_s, sweep_s = self._phase_s()
         offset = self._centre.copy()
         if elapsed_s < sweep_s:
             offset[_TWIST] += twist_offset_rad(elapsed_s, c.twist_range_rad, c.twist_speed_rad_s)

@@ -60,6 +60,20 @@ def test_after_a_felt_strain_the_feed_waits_until_the_tip_is_past_it() -> None:
     assert fed == pytest.approx(0.1 * config.free_feed_m_s)
 
 
+def test_once_engaged_the_feed_goes_on_under_a_light_strain() -> None:
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    assert adaptation.shift(0.0, 4.0, _theta(0.001), _theta(0.001))[1] == 0.0  # first felt
+    short = 0.001 + config.engaged_m - 0.0001  # on the face or its slope: not yet engaged
+    assert adaptation.shift(0.1, 4.0, _theta(short), _theta(short))[1] == 0.0
+    deep = 0.001 + config.engaged_m + 0.0001  # in the opening, rubbing its walls
+    fed = adaptation.shift(0.2, 4.0, _theta(deep), _theta(deep))[1]
+    assert fed == pytest.approx(0.1 * config.free_feed_m_s)
+    hard = config.engaged_feed_px  # pressed as hard as this: the ESC alone acts
+    assert adaptation.shift(0.3, hard, _theta(deep), _theta(deep))[1] == 0.0
+    lead = deep + config.max_lead_m + 0.0001  # the tip no longer follows
+    assert adaptation.shift(0.4, 4.0, _theta(lead), _theta(deep))[1] == 0.0
+
 def test_a_tip_that_does_not_follow_stops_the_feed() -> None:
     config = AdaptiveConfig()
     y_hat, _ = _run(ContactAdaptation(config, depth_m=0.02), 5.0, strain_px=0.0,

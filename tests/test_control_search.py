@@ -101,6 +101,34 @@ def test_contact_returns_to_the_centre_and_ends_the_search_for_good():
     assert search.searches == 1 and not after.any()
 
 
+def test_with_keep_spiral_contact_an_edge_met_on_the_spiral_keeps_the_offset():
+    config = SearchConfig(keep_spiral_contact=True)
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    sweep_s = 4 * config.twist_range_rad / config.twist_speed_rad_s
+    t = np.arange(0.0, config.stall_window_s + sweep_s + 20.0, dt)
+    before = _feed(search, t, np.full(t.size, 0.0004))  # 20 s along the spiral
+    reached = before[-1]
+    assert search.searching and np.hypot(reached[0], reached[2]) > 0
+    t2 = t[-1] + dt * np.arange(1, 30)  # the tip meets the opening's edge
+    pressed = _feed(search, t2, np.full(t2.size, 0.0004), strain_px=config.contact_px + 1)
+    assert not search.searching
+    np.testing.assert_allclose(pressed, np.repeat([reached], len(pressed), axis=0), atol=1e-5)
+    t3 = t2[-1] + dt * np.arange(1, round((config.stall_window_s + 5.0) / dt))
+    _feed(search, t3, np.full(t3.size, 0.0004))  # stalled again: a new search, from there
+    assert search.searching and search.searches == 2
+
+
+def test_with_keep_spiral_contact_a_strain_in_the_twist_sweep_still_ends_it_at_the_centre():
+    config = SearchConfig(keep_spiral_contact=True)
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t = np.arange(0.0, config.stall_window_s + 10.0, dt)
+    _feed(search, t, np.full(t.size, 0.0004))  # 10 s into the sweep
+    t2 = t[-1] + dt * np.arange(1, 30)
+    pressed = _feed(search, t2, np.full(t2.size, 0.0004), strain_px=config.contact_px + 1)
+    assert not search.searching and not pressed.any()
+
 def _stall_on_a_face(search, config, dt, face_y_m=0.0009):
     """A stall on a face: the insertion dither (0.7 Hz) bottoms on it with a strain each time;
     returns the times and the measured tip's depths after the search has begun."""
