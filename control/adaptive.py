@@ -24,9 +24,11 @@ Once the tip is in the opening, the walls it rubs show a strain of a few pixels 
 every frame, so the rule above stopped the feed for the whole keyway: the ESC alone then went
 on at its 0.1-0.15 mm/s (L4, 2 mm off: 135 s for the last 16 mm, of 200 s). The tip is taken
 to be *engaged* once it is ``engaged_m`` (2 mm) deeper than where it first felt a strain: past
-the face, its slope and the chamfer. Engaged, the feed goes on while the strain stays below
-``engaged_feed_px`` (twice the dead band, the search's contact level), the lead bound still
-holding: a pin or a wedge that stops the tip stops the feed within ``max_lead_m``.
+the face, its slope and the chamfer. Engaged, the feed goes on at ``engaged_feed_m_s``
+(0.5 mm/s) while the strain stays below ``engaged_feed_px`` (twice the dead band, the
+search's contact level), the lead bound still holding: a pin or a wedge that stops the tip
+stops the feed within ``max_lead_m``. At the free feed's 1 mm/s the strain rose from under
+6 px to 15 px within a frame or two on a tilted key (a strain abort on 40 random starts).
 
 A wedged key (the paper's L1 failures: held by an edge, strain high, no way forward) is
 detected as a strain of at least ``wedged_px`` while the measured tip gains less than
@@ -97,7 +99,8 @@ class AdaptiveConfig:
     retreat_px: float = 12.0  # a strain this high backs off at once: 80% of the 15 px abort
     rotation_gain_scale: float = 6.0  # the ESC's rotation gains, times the paper's
     engaged_m: float = 0.002  # engaged: the tip this far past where it first felt a strain ...
-    engaged_feed_px: float = 6.0  # ... where the feed goes on under strains below this
+    engaged_feed_px: float = 6.0  # ... where the feed goes on under strains below this ...
+    engaged_feed_m_s: float = 0.0005  # ... at this speed (at 1 mm/s strains neared the abort)
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -178,7 +181,7 @@ class ContactAdaptation:
         c = self.config
         if self._felt_at_y_m is None:
             return c.free_feed_m_s
-        return c.free_feed_m_s if self._engaged and strain_px < c.engaged_feed_px else 0.0
+        return c.engaged_feed_m_s if self._engaged and strain_px < c.engaged_feed_px else 0.0
 
     def _wedged(self, t_s: float, strain_px: float, y_m: float) -> bool:
         c = self.config

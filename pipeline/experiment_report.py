@@ -325,9 +325,9 @@ def group_stats(rows: Sequence[Row]) -> list[dict[str, object]]:
 BEYOND_THE_PAPER = {
     "esc-search": "the paper's ESC with our search on a stall (a twist sweep, then a "
                   "lateral spiral; control.search)",
-    "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt, "
-                    "a back-off when wedged or strained, and rotation gains 6x the paper's "
-                    "(control.adaptive)",
+    "esc-adaptive": "esc-search with a 1 mm/s feed along the axis while no strain is felt "
+                    "(0.5 mm/s under a light one once the tip is in); a back-off when "
+                    "wedged or strained; rotation gains 6x the paper's (control.adaptive)",
 }
 
 def simulation_notes(rows: Sequence[Row]) -> list[str]:

@@ -68,7 +68,7 @@ def test_once_engaged_the_feed_goes_on_under_a_light_strain() -> None:
     assert adaptation.shift(0.1, 4.0, _theta(short), _theta(short))[1] == 0.0
     deep = 0.001 + config.engaged_m + 0.0001  # in the opening, rubbing its walls
     fed = adaptation.shift(0.2, 4.0, _theta(deep), _theta(deep))[1]
-    assert fed == pytest.approx(0.1 * config.free_feed_m_s)
+    assert fed == pytest.approx(0.1 * config.engaged_feed_m_s)
     hard = config.engaged_feed_px  # pressed as hard as this: the ESC alone acts
     assert adaptation.shift(0.3, hard, _theta(deep), _theta(deep))[1] == 0.0
     lead = deep + config.max_lead_m + 0.0001  # the tip no longer follows
