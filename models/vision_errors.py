@@ -5,8 +5,9 @@ paper's robot saw 1-7 mm and 0.5-5 deg. The errors of a real cell, each drawn on
 simulated session (one trial) from ``VisionErrorBudget`` with its own random stream, so the
 seeded scene, camera pose and sensor noise stay those of the ideal twin:
 
-- **hand-eye**: the checkerboard calibration's ``T_tcp_cam`` is off the true mount by a small
-  rigid transform (the camera's believed frame in its true frame);
+- **hand-eye**: the checkerboard calibration's ``T_tcp_cam`` is off the true mount: the twin
+  runs that calibration (``estac.models.hand_eye_calibration``) with the corner noise, the
+  arm's kinematic error at each station and the unit's lens error in its inputs;
 - **robot kinematics**: the reported TCP at the capture pose is off the true one, which a
   single capture cannot tell from a hand-eye error, so it composes with it;
 - **TCP offset**: the object's tip is not where the configured TCP offset puts it: the arm
@@ -23,20 +24,21 @@ until the twin is calibrated: docs/decisions.md says why.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+
+from estac.models.hand_eye_calibration import calibrate_hand_eye, small_transform
 
 
 @dataclass(frozen=True)
 class VisionErrorBudget:
     """Standard deviations, per axis; all 0 is the ideal twin (``ideal()``)."""
 
-    hand_eye_sigma_mm: float = 1.0
-    hand_eye_sigma_deg: float = 0.2
+    corner_sigma_px: float = 0.2  # the hand-eye calibration's checkerboard corners
     kinematic_sigma_mm: float = 0.5
     kinematic_sigma_deg: float = 0.05
     tcp_offset_sigma_mm: float = 0.5
@@ -93,39 +95,38 @@ class VisionErrors:
         return self.T_cam_believed @ np.asarray(T_cam_opening_est, dtype=float) @ self.T_tcp_tip
 
 
-def small_transform(rng: np.random.Generator, sigma_m: float, sigma_rad: float) -> NDArray:
-    """A rigid transform with Gaussian translation and rotation vector, per axis."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, sigma_rad, 3)).as_matrix()
-    T[:3, 3] = rng.normal(0.0, sigma_m, 3)
-    return T
-
-
-def draw_vision_errors(budget: VisionErrorBudget, rng: np.random.Generator) -> VisionErrors:
-    hand_eye = small_transform(rng, budget.hand_eye_sigma_mm * 1e-3,
-                               math.radians(budget.hand_eye_sigma_deg))
-    kinematic = small_transform(rng, budget.kinematic_sigma_mm * 1e-3,
-                                math.radians(budget.kinematic_sigma_deg))
-    tcp_offset = small_transform(rng, budget.tcp_offset_sigma_mm * 1e-3, 0.0)
+def draw_vision_errors(budget: VisionErrorBudget, rng: np.random.Generator,
+                       K_nominal: NDArray) -> VisionErrors:
+    """One session's errors for a camera calibrated as ``K_nominal``: the lens and the depth
+    unit first, then the arm's, then the hand-eye calibration taken through that lens."""
     focal = 1.0 + rng.normal(0.0, budget.focal_sigma, 2)
     principal = rng.normal(0.0, budget.principal_point_sigma_px, 2)
-    return VisionErrors(
-        T_cam_believed=kinematic @ hand_eye,
+    depth_scale = float(1.0 + rng.normal(0.0, budget.depth_scale_sigma))
+    kinematic_sigma_m = budget.kinematic_sigma_mm * 1e-3
+    kinematic_sigma_rad = math.radians(budget.kinematic_sigma_deg)
+    kinematic = small_transform(rng, kinematic_sigma_m, kinematic_sigma_rad)
+    tcp_offset = small_transform(rng, budget.tcp_offset_sigma_mm * 1e-3, 0.0)
+    errors = VisionErrors(
+        T_cam_believed=np.eye(4),
         T_tcp_tip=tcp_offset,
         focal_scale=(float(focal[0]), float(focal[1])),
         principal_offset_px=(float(principal[0]), float(principal[1])),
-        depth_scale=float(1.0 + rng.normal(0.0, budget.depth_scale_sigma)),
+        depth_scale=depth_scale,
         click_sigma_px=budget.click_sigma_px,
         flying_pixel_prob=budget.flying_pixel_prob,
     )
+    hand_eye = calibrate_hand_eye(errors.true_K(K_nominal), K_nominal, budget.corner_sigma_px,
+                                  kinematic_sigma_m, kinematic_sigma_rad, rng)
+    return dataclasses.replace(errors, T_cam_believed=kinematic @ hand_eye)
 
 
-def session_errors(budget: VisionErrorBudget | None, seed: int) -> VisionErrors | None:
+def session_errors(budget: VisionErrorBudget | None, seed: int,
+                   K_nominal: NDArray) -> VisionErrors | None:
     """The draw for a session seed, from the budget's own stream (drawing it leaves the
     scene's draws as they were); None without a budget or with the ideal one."""
     if budget is None or budget.is_ideal:
         return None
-    return draw_vision_errors(budget, np.random.default_rng([seed, 24]))
+    return draw_vision_errors(budget, np.random.default_rng([seed, 24]), K_nominal)
 
 
 def click_rng(seed: int) -> np.random.Generator:

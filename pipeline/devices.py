@@ -163,7 +163,7 @@ def build_sim_devices(
     the vision error budget drawn for this session (None: ideal sensors); ``twin``: physical
     parameters changed from the twin's defaults (a sensitivity run)."""
     from estac.models.sim_arm import SimArm, TcpOffsetArm
-    from estac.models.sim_camera import session_camera
+    from estac.models.sim_camera import D435_K_848x480, session_camera
     from estac.models.sim_gelsight import SimGelSight
     from estac.models.twin_parameters import TwinParameters
     from estac.models.world import SimWorld
@@ -179,7 +179,7 @@ def build_sim_devices(
     twin = twin or TwinParameters()
     world = SimWorld(twin.object(obj), T_world_target=T_world_target, T_world_tcp=T_world_home,
                      scene_config=twin.scene_config())
-    errors = session_errors(sensors, seed)
+    errors = session_errors(sensors, seed, D435_K_848x480)
     camera = session_camera(world.model, world.data, seed, errors)
     corners_world = trimesh.transform_points(
         trimesh.bounds.corners(obj.target_mesh.bounds), T_world_target

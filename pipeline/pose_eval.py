@@ -117,13 +117,13 @@ def sim_samples(obj: InsertionObject, count: int, seed: int,
     origin. ``sensors``: a real cell's error budget, drawn once for the run (one calibrated
     cell): the lens, the depth bias and flying pixels in the frames, the click's noise, and
     the hand-eye and TCP errors that place the start."""
-    from estac.models.sim_camera import session_camera
+    from estac.models.sim_camera import D435_K_848x480, session_camera
     from estac.models.viewing_scene import build_viewing_scene
 
     T_world_target = np.eye(4)
     model, data = build_viewing_scene(obj, T_world_target)
     rng = np.random.default_rng(seed)
-    errors = session_errors(sensors, seed)
+    errors = session_errors(sensors, seed, D435_K_848x480)
     camera = session_camera(model, data, seed, errors)
     hand = click_rng(seed)
     corners_world = trimesh.bounds.corners(obj.target_mesh.bounds)

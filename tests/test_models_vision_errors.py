@@ -9,13 +9,10 @@ from scipy.spatial.transform import Rotation
 
 from estac.core.frames import ur_pose_to_matrix
 from estac.models.catalogue import get_object
+from estac.models.hand_eye_calibration import small_transform
 from estac.models.sim_arm import TcpOffsetArm
-from estac.models.sim_camera import SimCameraConfig, noisy_depth
-from estac.models.vision_errors import (
-    VisionErrorBudget,
-    session_errors,
-    small_transform,
-)
+from estac.models.sim_camera import D435_K_848x480, SimCameraConfig, noisy_depth
+from estac.models.vision_errors import VisionErrorBudget, session_errors
 from estac.perception.metrics import pose_error
 from estac.perception.start_pose import start_pose
 from estac.pipeline.devices import build_sim_devices, twin_sensors
@@ -23,16 +20,16 @@ from estac.pipeline.devices import build_sim_devices, twin_sensors
 
 def test_the_ideal_budget_is_all_zero_and_checked() -> None:
     assert VisionErrorBudget.ideal().is_ideal and not VisionErrorBudget().is_ideal
-    with pytest.raises(ValueError, match="hand_eye_sigma_mm"):
-        VisionErrorBudget(hand_eye_sigma_mm=-1.0)
+    with pytest.raises(ValueError, match="corner_sigma_px"):
+        VisionErrorBudget(corner_sigma_px=-1.0)
     with pytest.raises(ValueError, match="flying_pixel_prob"):
         VisionErrorBudget(flying_pixel_prob=2.0)
 
 
 def test_draws_are_seeded_and_of_the_stated_spread() -> None:
     budget = VisionErrorBudget()
-    first, again = (session_errors(budget, 7) for _ in range(2))
-    assert session_errors(VisionErrorBudget.ideal(), 7) is None
+    first, again = (session_errors(budget, 7, D435_K_848x480) for _ in range(2))
+    assert session_errors(VisionErrorBudget.ideal(), 7, D435_K_848x480) is None
     np.testing.assert_array_equal(first.T_cam_believed, again.T_cam_believed)
     rng = np.random.default_rng(0)
     draws = [small_transform(rng, 1e-3, np.radians(0.2)) for _ in range(3000)]

@@ -438,12 +438,13 @@ def test_an_implausible_pose_estimate_is_refused_before_any_motion(
 
 
 def test_a_vision_start_estimated_into_the_face_is_felt_and_starts_clear(capsys, tmp_path):
-    """A real cell's errors put this L1 start (seed 1192737200) about 3 mm into the lock's
-    face. A blind approach left the tip pressed there, and the insertion's first second ended
-    in a strain abort (22 px); the felt approach stops at the touch and starts one step back,
-    and the recording still replays (the approach's frames are not the insertion's)."""
+    """A real cell's errors put this L1 start (seed 1916648695, the vision preset's L1 trial
+    9) about 2 mm into the lock's face. Blind approaches to such starts left the tip pressed
+    there and ended in strain aborts within 3.3 s (docs/decisions.md); the felt approach stops
+    at the touch and starts one step back, and the recording still replays (the approach's
+    frames are not the insertion's)."""
     record = tmp_path / "felt.mcap"
-    main(["--object", "L1", "--init", "vision", "--seed", "1192737200", "--sensor-errors",
+    main(["--object", "L1", "--init", "vision", "--seed", "1916648695", "--sensor-errors",
           "--controller", "esc-adaptive", "--max-time-s", "3", "--record", str(record),
           "--json"])
     result = json.loads(capsys.readouterr().out)
