@@ -35,7 +35,7 @@ class CheckerboardCalibration:
     """How the calibration is taken (assumed: a common eye-in-hand routine; sources in
     docs/simulation.md)."""
 
-    stations: int = 15  # views; OpenCV's and ROS's guides ask for 10-20
+    stations: int = 15  # views; MVTec HALCON's guide asks for at least 10
     inner_corners: tuple[int, int] = (9, 6)  # OpenCV's sample board
     square_m: float = 0.02
     distance_m: tuple[float, float] = (0.25, 0.40)  # the vision protocol's working range
