@@ -18,8 +18,8 @@ seeded scene, camera pose and sensor noise stay those of the ideal twin:
   background) at edges, beside the stereo noise and holes of ``estac.models.sim_camera``;
 - **the operator's click**: Gaussian pixel noise around the opening.
 
-Values and sources: docs/simulation.md ("Vision error budget"). Opt-in (``--sensor-errors``)
-until the twin is calibrated: docs/decisions.md says why.
+Values and sources: docs/simulation.md ("Vision error budget"). On by default for a vision
+start in the twin; ``--ideal-sensors`` turns it off.
 """
 
 from __future__ import annotations

@@ -263,10 +263,21 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--hand-eye", type=Path, help="JSON with the 4x4 T_tcp_cam (metres)")
     group.add_argument("--prompt", type=float, nargs=2, metavar=("U", "V"),
                        help="pixel on the target in the camera image (hardware)")
-    group.add_argument("--sensor-errors", action="store_true",
-                       help="the twin's vision start with a real cell's errors (hand-eye, TCP "
-                       "offset, intrinsics, depth bias, click; docs/simulation.md)")
+    add_sensor_arguments(group, "the twin's vision start")
     add_twin_argument(group)
+
+
+def add_sensor_arguments(parser: argparse._ActionsContainer, what: str) -> None:
+    """``--ideal-sensors``, or ``--sensor-errors`` (the default), into ``args.sensor_errors``:
+    ``what`` with a real cell's vision error budget or with exact sensors."""
+    sensors = parser.add_mutually_exclusive_group()
+    sensors.add_argument("--sensor-errors", dest="sensor_errors", action="store_true",
+                         default=True,
+                         help=f"{what} with a real cell's errors (hand-eye calibration, TCP "
+                         "offset, intrinsics, depth model, click; docs/simulation.md): the "
+                         "default")
+    sensors.add_argument("--ideal-sensors", dest="sensor_errors", action="store_false",
+                         help=f"{what} with exact sensors instead")
 
 
 def add_twin_argument(parser: argparse._ActionsContainer) -> None:
@@ -301,10 +312,9 @@ def _sim_devices(
 
 
 def twin_sensors(init_mode: str, sensor_errors: bool) -> VisionErrorBudget | None:
-    """The vision error budget of a simulated trial: a real cell's with ``--sensor-errors``
-    for a vision start; none for starts placed from ground truth (the paper's perturbations
-    are relative to a taught, truly aligned pose). Opt-in until the twin is calibrated
-    (docs/decisions.md: with it the ESC times out on starts that are in)."""
+    """The vision error budget of a simulated trial: a real cell's for a vision start
+    (``--ideal-sensors`` turns it off); none for starts placed from ground truth (the
+    paper's perturbations are relative to a taught, truly aligned pose)."""
     return VisionErrorBudget() if init_mode == "vision" and sensor_errors else None
 
 

@@ -69,7 +69,7 @@ from estac.models.locks import GEOMETRY_SOURCE as LOCK_GEOMETRY_SOURCE
 from estac.models.vision_errors import VisionErrorBudget
 from estac.pipeline import paper_results
 from estac.pipeline.cli import USER_ERRORS, add_common_arguments, run_tool
-from estac.pipeline.devices import add_twin_argument, twin_sensors
+from estac.pipeline.devices import add_sensor_arguments, add_twin_argument, twin_sensors
 from estac.pipeline.experiment_report import ERROR_PREFIX, is_error
 from estac.pipeline.progress import ProgressBar
 from estac.pipeline.workers import WorkerDied, run_in_workers
@@ -164,7 +164,7 @@ class TrialJob:
     controller: str
     max_time_s: float
     assets_dir: str | None = None
-    sensor_errors: bool = False  # vision starts with a real cell's error budget
+    sensor_errors: bool = True  # vision starts with a real cell's error budget
     twin: tuple[tuple[str, float], ...] = ()  # physical parameters changed (TwinParameters)
 
     @property
@@ -270,7 +270,7 @@ def build_jobs(
     controller: str,
     max_time_s: float,
     assets_dir: str | None = None,
-    sensor_errors: bool = False,
+    sensor_errors: bool = True,
     twin: tuple[tuple[str, float], ...] = (),
 ) -> list[TrialJob]:
     """Every trial of the request, in a stable order."""
@@ -614,9 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="insertion time budget per trial, simulated seconds "
                         "(default: the preset's; 900 for the paper's protocols)")
     parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
-    parser.add_argument("--sensor-errors", action="store_true",
-                        help="vision starts with a real cell's error budget (hand-eye, TCP "
-                        "offset, intrinsics, depth bias, click; docs/simulation.md)")
+    add_sensor_arguments(parser, "vision starts")
     add_twin_argument(parser)
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     return parser

@@ -52,6 +52,7 @@ from estac.pipeline.cli import (
     run_tool,
     segmenter_options,
 )
+from estac.pipeline.devices import add_sensor_arguments
 from estac.pipeline.progress import ProgressBar, add_quiet_argument
 
 log = logging.getLogger(__name__)
@@ -502,9 +503,7 @@ def _build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", type=Path, default=None,
                         help="report folder (default: ./pose_eval/<object>)")
-    parser.add_argument("--sensor-errors", action="store_true",
-                        help="rendered frames and start poses with a real cell's error budget "
-                        "(docs/simulation.md)")
+    add_sensor_arguments(parser, "rendered frames and start poses")
     parser.add_argument("--save-bop", action="store_true",
                         help="also write the frames and ground truth as a BOP folder <out>/bop")
     return parser

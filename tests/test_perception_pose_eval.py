@@ -24,7 +24,7 @@ def run_json(capsys, argv: list[str]) -> dict:
 def test_sim_run_reports_the_paper_table_and_replays(tmp_path, capsys):
     out = tmp_path / "out"
     figures = run_json(capsys, ["--object", "00320", "--samples", "2", "--seed", "3",
-                                "--out", str(out), "--save-bop", "--json"])
+                                "--out", str(out), "--save-bop", "--json", "--ideal-sensors"])
     assert set(figures) == JSON_KEYS
     # exact sensors: the start is off by the estimate's own error
     assert figures["start_te_mm_median"] == pytest.approx(figures["te_mm_median"])

@@ -304,7 +304,7 @@ def test_paper_runs_the_whole_protocol_into_a_folder_per_preset(capsys, tmp_path
 
 def test_smoke_preset_runs_once_and_resumes(capsys, tmp_path):
     """The one simulating test: two short trials, then a rerun that runs none."""
-    argv = ["smoke", "--out", str(tmp_path), "--workers", "1", "--json"]
+    argv = ["smoke", "--out", str(tmp_path), "--workers", "1", "--json", "--ideal-sensors"]
     assert main(argv) == 0
     first = json.loads(capsys.readouterr().out)
     assert (first["n_run"], first["n_skipped"], first["n_trials"]) == (2, 0, 2)
@@ -381,8 +381,9 @@ def _fake_job(outcome=lambda job: {"success": 0, "stop_reason": "timeout"}):
 
 def test_spec_id_hashes_the_budget_and_the_geometry(tmp_path):
     job = TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0)
-    with_errors = TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0, None, True)
-    assert with_errors.key == job.key and with_errors.spec_id != job.spec_id
+    ideal = TrialJob("vision", "00346", 0.707, "vision", 0, "esc", 30.0, None, False)
+    assert job.sensor_errors  # a real cell's budget by default
+    assert ideal.key == job.key and ideal.spec_id != job.spec_id
     lock = TrialJob("one-axis", "L4", 0.3, "perturb x=2.5", 0, "esc", 30.0)
     assert TrialJob(*[getattr(lock, f) for f in ("preset", "object_id", "chamfer_mm", "init",
                                                  "trial", "controller", "max_time_s")],

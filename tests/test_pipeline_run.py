@@ -277,9 +277,10 @@ def test_unreachable_robot_is_one_line_and_no_motion(capfd, tmp_path):
 
 
 def test_vision_initialised_insertion_of_an_automate_part_records_everything(capsys, tmp_path):
-    """00346 (chamfered, 4.5 mm deep): camera -> ICP -> start pose -> ESC on tracked strain."""
+    """00346 (chamfered, 4.5 mm deep): camera -> ICP -> start pose -> ESC on tracked strain
+    (exact sensors: the chain's mechanics; the error budget's effect is docs/results.md's)."""
     record = tmp_path / "trial.mcap"
-    argv = ["--object", "00346", "--seed", "0", "--max-time-s", "120", "--json",
+    argv = ["--object", "00346", "--seed", "0", "--max-time-s", "120", "--json", "--ideal-sensors",
             "--record", str(record), "--plot", str(tmp_path / "signals.png")]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
@@ -333,8 +334,10 @@ def test_cma_baseline_runs_the_same_trial_from_a_perturbed_start(capsys):
 
 
 def test_vision_initialised_insertion_of_a_lock(capsys):
-    """L4 (disc-detainer face sloping to the keyway): camera start, then the ESC pushes in."""
-    assert main(["--object", "L4", "--seed", "0", "--max-time-s", "200", "--json"]) == 0
+    """L4 (disc-detainer face sloping to the keyway): camera start, then the ESC pushes in
+    (exact sensors, as above)."""
+    assert main(["--object", "L4", "--seed", "0", "--max-time-s", "200", "--json",
+                 "--ideal-sensors"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["success"] and result["geometry_source"].startswith("parametric")
     assert result["true_depth_mm"] > 20.0 - 1.5
@@ -461,12 +464,15 @@ def test_a_vision_start_estimated_into_the_face_is_felt_and_starts_clear(capsys,
 
 
 def test_sensor_errors_put_the_vision_start_millimetres_off(capsys):
-    """--sensor-errors: the JSON's start error (base frame, where the tip is sent) holds the
-    hand-eye and TCP errors beside the estimate's own camera-frame error."""
+    """The default budget: the JSON's start error (base frame, where the tip is sent) holds
+    the hand-eye and TCP errors beside the estimate's own camera-frame error;
+    --ideal-sensors leaves only the estimate's; --sensor-errors is the default spelled out."""
     argv = ["--object", "L4", "--init", "vision", "--max-time-s", "1", "--json"]
-    main([*argv, "--sensor-errors"])
-    with_errors = json.loads(capsys.readouterr().out)["pose_error"]
     main(argv)
+    with_errors = json.loads(capsys.readouterr().out)["pose_error"]
+    main([*argv, "--sensor-errors"])
+    assert json.loads(capsys.readouterr().out)["pose_error"] == with_errors
+    main([*argv, "--ideal-sensors"])
     ideal = json.loads(capsys.readouterr().out)["pose_error"]
     assert ideal["start_te_mm"] == pytest.approx(ideal["te_mm"], abs=1e-6)
     assert ideal["te_mm"] < 0.5
