@@ -56,6 +56,18 @@ spiral at 0.5 mm/s, the twist sweep at 1 deg/s. A strain met on the spiral keeps
 it reached (``keep_spiral_contact``): there the tip has found the opening's edge, and going
 back to the centre threw the find away (L4, 2.5 mm off: a timeout, 250 s with it).
 
+Where full depth lies is known only as well as the start: a vision start may be placed
+millimetres short of the opening or inside it (a real cell's errors: 7 mm short and 5 mm deep
+on the twin's vision presets). The paper's test counts the travel from the start, so it
+claimed keys 1-7 mm short and pressed seated plugs to the timeout. ``InsertionConfig``'s
+``depth_uncertainty_m`` (u) says how far off the start may be; esc-adaptive then feeds up to
+d + u and succeeds when the tip is *seated*: entered (``engaged_m`` deeper under strains
+below ``seated_px`` since the first touch, or deeper than any face could be), at least d - u
+in, pressed (a strain felt within ``seated_pressed_s``) and no ``seated_progress_m`` deeper
+for ``seated_window_s`` (``SeatTest``). A tip stopped on a face has not entered, so it does
+not read as seated.
+With u = 0 (starts placed on the true opening) the paper's test ends the run first.
+
 Pure: no clock, no I/O; time, strain, the estimate and the measured tip are arguments.
 The safety envelope judges every command as before (``estac.control.safety``).
 """
@@ -101,6 +113,11 @@ class AdaptiveConfig:
     engaged_m: float = 0.002  # engaged: the tip this far past where it first felt a strain ...
     engaged_feed_px: float = 6.0  # ... where the feed goes on under strains below this ...
     engaged_feed_m_s: float = 0.0005  # ... at this speed (at 1 mm/s strains neared the abort)
+    seated_window_s: float = 5.0  # seated: entered, no deeper for this long (3.5 periods of
+    # the insertion dither) ...
+    seated_progress_m: float = 0.0002  # ... by this much ...
+    seated_pressed_s: float = 1.5  # ... pressed within this long (a dither period) ...
+    seated_px: float = 6.0  # ... and entered under strains below this
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -196,3 +213,53 @@ class ContactAdaptation:
             return False  # not pressed for a full window yet
         ys = [y for _, y in pressed]
         return max(ys) - ys[0] < c.wedge_progress_m
+
+
+
+class SeatTest:
+    """Seated: entered, at least ``seat_from_m`` in, pressed and no longer going deeper.
+
+    - Entered: since the strain was first felt, the measured tip went ``engaged_m`` deeper than
+      it had ever been in frames whose strain stayed under ``seated_px``. Pressed on a face,
+      the fingers and the gel let the TCP on by a millimetre or two, but only as the strain
+      climbs (00296, not chamfered: 2 mm on with 14 px, the tip 0.7 mm in); in a hole the tip
+      slides in under the light strain of its walls. A start placed inside the opening can
+      slide to the bottom without a touch (00320: first felt at the bottom, 1.9 mm deeper
+      than counted), so a tip ``engaged_m`` deeper than the start's whole uncertainty has
+      entered too: the face lies at most ``uncertainty_m`` in.
+    - Pressed: a strain felt (over the dead band) within the last ``seated_pressed_s``; at
+      the bottom the ESC presses only at the bottom of its insertion dither, 3-4 px.
+    - No longer deeper: the tip has not gone ``seated_progress_m`` past its deepest for
+      ``seated_window_s``, which the insertion dither's +-0.5 mm does not fool (it is measured
+      against the deepest, not the last, frame).
+
+    Pure: time, strain and the measured tip's y are arguments."""
+
+    def __init__(self, config: AdaptiveConfig, seat_from_m: float, uncertainty_m: float,
+                 ) -> None:
+        self.config = config
+        self._seat_from_m = seat_from_m
+        self._past_any_face_m = uncertainty_m + config.engaged_m
+        self._deepest_m = -math.inf  # the deepest measured tip so far
+        self._deepest_t_s = -math.inf  # when it last went seated_progress_m deeper
+        self._stalled_from_m = -math.inf  # ... and how deep it was then
+        self._entered_m = 0.0  # gained on the deepest under light strain since first felt
+        self._felt = False
+        self._pressed_t_s = -math.inf  # when a strain was last felt
+
+    def seated(self, t_s: float, strain_px: float, y_m: float) -> bool:
+        c = self.config
+        if not math.isfinite(y_m):
+            return False
+        if y_m > self._deepest_m:
+            if self._felt and strain_px < c.seated_px:
+                self._entered_m += y_m - self._deepest_m
+            self._deepest_m = y_m
+        if y_m > self._stalled_from_m + c.seated_progress_m:
+            self._stalled_from_m, self._deepest_t_s = y_m, t_s
+        if strain_px > 0.0:
+            self._felt, self._pressed_t_s = True, t_s
+        entered = self._entered_m >= c.engaged_m or self._deepest_m >= self._past_any_face_m
+        return (entered and self._deepest_m >= self._seat_from_m
+                and t_s - self._deepest_t_s >= c.seated_window_s
+                and t_s - self._pressed_t_s <= c.seated_pressed_s)

@@ -4,8 +4,9 @@
 - ``esc-search``: the same ESC with the spiral search on a stall (``estac.control.search``),
   beyond the paper;
 - ``esc-adaptive``: esc-search with the feed while nothing is felt, the back-off when
-  wedged or strained, rotation gains 6x the paper's and a faster search that holds where no
-  face is felt (``estac.control.adaptive``), beyond the paper;
+  wedged or strained, rotation gains 6x the paper's, a faster search that holds where no
+  face is felt and, from a start of uncertain depth, the seat test in place of the travel
+  counted from the start (``estac.control.adaptive``), beyond the paper;
 - ``cma``: the paper's CMA-ES baseline (``estac.control.cma_baseline``).
 
 Each entry runs one insertion on an arm and a tactile sensor from the start pose of
@@ -75,8 +76,10 @@ def run_esc_adaptive(
     callback: SampleCallback,
 ) -> ControllerRun:
     adaptation = AdaptiveConfig()
+    sought_m = config.depth_m + config.depth_uncertainty_m  # InsertionConfig.sought_depth_m
     adaptive = dataclasses.replace(config, esc=adaptive_esc(config.esc, adaptation),
-                                   search=SEARCH, adaptive=adaptation)
+                                   search=SEARCH, adaptive=adaptation,
+                                   safety=config.safety.reaching(sought_m))
     return run_esc(arm, tactile, adaptive, task_frame, callback)
 
 

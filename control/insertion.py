@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from estac.control.adaptive import AdaptiveConfig, ContactAdaptation
+from estac.control.adaptive import AdaptiveConfig, ContactAdaptation, SeatTest
 from estac.control.arm import Arm
 from estac.control.esc import EscConfig, ExtremumSeekingController
 from estac.control.objective import SUCCESS_TOLERANCE_M, insertion_error_m, is_inserted, objective
@@ -62,6 +62,9 @@ class InsertionConfig:
     back_off_m: float = 0.003  # retreat along -y after an abort (0: stay)
     search: SearchConfig | None = None  # the spiral search on a stall (None: the paper's ESC)
     adaptive: AdaptiveConfig | None = None  # feed while free, back off when wedged (None: paper)
+    depth_uncertainty_m: float = 0.0  # full depth may lie this far either side of depth_m (a
+    # vision start's error; 0: the start was placed on the true opening); the paper's ESC
+    # counts d from the start regardless, esc-adaptive seeks the seat (``sought_depth_m``)
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -71,12 +74,23 @@ class InsertionConfig:
         for name in ("depth_m", "success_tolerance_m", "timeout_s", "read_timeout_s"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.safety.insertion_max_m < self.depth_m:
+        if self.safety.insertion_max_m < self.sought_depth_m:
             raise ValueError(
                 f"the arena ends {self.safety.insertion_max_m * 1e3:.2f} mm along the axis, "
-                f"before full depth ({self.depth_m * 1e3:.2f} mm): no run could succeed "
+                f"before full depth ({self.sought_depth_m * 1e3:.2f} mm): no run could succeed "
                 "(SafetyConfig.for_depth)"
             )
+
+    @property
+    def sought_depth_m(self) -> float:
+        """The travel the objective and the success test count: d for the paper's ESC (its
+        test), d + u with the adaptation, which ends on the seat it finds short of that."""
+        return self.depth_m + (self.depth_uncertainty_m if self.adaptive is not None else 0.0)
+
+    @property
+    def seat_from_m(self) -> float:
+        """The least travel at which a seat counts (``estac.control.adaptive.SeatTest``)."""
+        return self.depth_m - self.depth_uncertainty_m
 
     def is_success(self, insertion_error_m: float, lateral_m: float) -> bool:
         """The controllers' success test: L_insertion below ``success_tolerance_m`` with the
@@ -267,9 +281,11 @@ def run_insertion(
     esc = ExtremumSeekingController(config.esc)
     search = None if config.search is None else SpiralSearch(config.search)
     adaptation = (None if config.adaptive is None
-                  else ContactAdaptation(config.adaptive, config.depth_m))
+                  else ContactAdaptation(config.adaptive, config.sought_depth_m))
+    seat = (None if config.adaptive is None else
+            SeatTest(config.adaptive, config.seat_from_m, config.depth_uncertainty_m))
     source = StrainSource(tactile, strain_factory or config.strain_factory(), config.read_timeout_s)
-    probe = Probe(source, guarded, config.depth_m)
+    probe = Probe(source, guarded, config.sought_depth_m)
     samples: list[IterationSample] = []
     reason: StopReason | None = None
     backed_off = False
@@ -291,6 +307,9 @@ def run_insertion(
                 reason = guarded.halt(StopReason.NON_FINITE).reason
             elif config.is_success(seen.insertion_error_m, seen.lateral_m):
                 reason = guarded.halt(StopReason.SUCCESS).reason
+            elif (seat is not None and seen.lateral_m <= config.safety.lateral_limit_m
+                  and seat.seated(t_s, seen.strain_px, float(seen.theta_measured[_Y]))):
+                reason = guarded.halt(StopReason.SEATED).reason
             elif t_s > config.timeout_s:
                 reason = guarded.halt(StopReason.TIMEOUT).reason
             else:

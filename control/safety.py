@@ -33,6 +33,7 @@ class StopReason(enum.Enum):
     """Why a controller stopped the arm."""
 
     SUCCESS = "success"  # L_insertion below the tolerance
+    SEATED = "seated"  # esc-adaptive: the tip seated within the start's depth uncertainty
     TIMEOUT = "timeout"  # the run's time budget (sensor clock) is spent
     SENSOR_TIMEOUT = "sensor_timeout"  # no tactile frame arrived within the read timeout
     STALE_SENSOR = "stale_sensor"  # the newest tactile frame is too old
@@ -45,7 +46,7 @@ class StopReason(enum.Enum):
 
     @property
     def is_success(self) -> bool:
-        return self is StopReason.SUCCESS
+        return self in (StopReason.SUCCESS, StopReason.SEATED)
 
     @property
     def is_device_fault(self) -> bool:
@@ -88,11 +89,13 @@ class SafetyConfig:
         """These limits with the arena reaching ``ARENA_PAST_DEPTH_M`` past ``depth_m`` along
         the axis where the authors' +25 mm ends sooner: from a stand-off, a deep part needs
         more (L1, 24 mm deep, from 1.75 mm: 25.75 mm; AutoMate 00015 is 25.4 mm deep)."""
-        config = cls(**overrides)
+        return cls(**overrides).reaching(depth_m)
+
+    def reaching(self, depth_m: float) -> SafetyConfig:
+        """These limits, the arena lengthened (never shortened) to ``ARENA_PAST_DEPTH_M`` past
+        ``depth_m`` along the axis."""
         reach_m = depth_m + ARENA_PAST_DEPTH_M
-        if config.insertion_max_m >= reach_m:
-            return config
-        return replace(config, insertion_max_m=reach_m)
+        return self if self.insertion_max_m >= reach_m else replace(self, insertion_max_m=reach_m)
 
     def arena(self) -> tuple[NDArray, NDArray]:
         """Lower and upper bounds (6,) of an allowed command."""

@@ -16,10 +16,11 @@ input is refused before any device connects: a start outside the safety arena, a
 the part cannot take, an output path that cannot be written, a seed outside 0..2**32-1.
 
 ``--json`` keeps the controller's claim and the verdict apart: ``stop_reason`` is why the
-controller stopped ("success" is its claim, from the measured TCP; ``controller_success`` the
-same as a flag); ``judge`` is ground truth's verdict on the tip, "inserted" or "not inserted"
-(null on hardware, which has none); ``success`` is the verdict of the trial, the controller's
-claim confirmed by the judge where there is one (the exit status follows it).
+controller stopped ("success" and esc-adaptive's "seated" are its claims, from the measured
+TCP; ``controller_success`` the same as a flag); ``judge`` is ground truth's verdict on the
+tip, "inserted" or "not inserted" (null on hardware, which has none); ``success`` is the
+verdict of the trial, the controller's claim confirmed by the judge where there is one (the
+exit status follows it).
 """
 
 from __future__ import annotations

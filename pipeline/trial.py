@@ -56,6 +56,10 @@ START_CLEARANCE_M = 0.0005  # perturbed starts rest at least this far from the t
 STANDOFF_STEP_M = 0.00025  # ... found by backing off along the axis in these steps ...
 MAX_STANDOFF_M = 0.015  # ... up to this far
 PENETRATION_TOLERANCE_M = 1e-5
+# A vision start's opening may lie this far either side along the axis: the paper's largest
+# per-axis mean error is 7 mm (00320 and 00346, camera z); the twin's error budget put starts
+# up to 7.0 mm short of and 4.9 mm into the opening (280 vision trials, docs/decisions.md)
+VISION_DEPTH_UNCERTAINTY_M = 0.008
 JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth ...
 JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on a hole's axis (this hole or a twin: 00346)
 INSERTED, NOT_INSERTED = "inserted", "not inserted"  # the judge's verdicts
@@ -161,8 +165,8 @@ class TrialResult:
 
     object_id: str
     geometry_source: str
-    stop_reason: str  # why the controller stopped: "success" is its claim (measured TCP)
-    controller_success: bool  # that claim: stop_reason == "success"
+    stop_reason: str  # why the controller stopped: "success" or "seated" is its claim
+    controller_success: bool  # that claim (measured TCP): StopReason.is_success
     judge: str | None  # ground truth's verdict (INSERTED, NOT_INSERTED); None on hardware
     success: bool  # the verdict of the trial: the controller's claim, confirmed by the judge
     insertion_time_s: float  # sensor clock (simulated seconds in simulation)
@@ -249,6 +253,7 @@ class StartPlan:
     standoff_m: float  # how far the start tip is out of the (estimated) mouth, along the axis
     vision_error: dict[str, float] | None  # te_mm, re_deg where ground truth exists
     feel_for_contact: bool = False  # the approach's last millimetres feel for the target
+    depth_uncertainty_m: float = 0.0  # full depth may lie this much either side of the count
 
 
 def plan_start(
@@ -264,7 +269,8 @@ def plan_start(
         at_mouth = TaskFrame.from_opening(T_base_opening, matrix_to_ur_pose(T_base_opening))
         theta = np.array([0.0, -spec.standoff_m, 0.0, 0.0, 0.0, 0.0])
         frame = TaskFrame.from_opening(T_base_opening, at_mouth.tcp_pose(theta))
-        return StartPlan(frame, spec.standoff_m, error, feel_for_contact=True)
+        return StartPlan(frame, spec.standoff_m, error, feel_for_contact=True,
+                         depth_uncertainty_m=VISION_DEPTH_UNCERTAINTY_M)
     T_base_opening = devices.ground_truth_T_base_opening()
     if T_base_opening is None:
         raise ValueError(f"--init {spec.init.mode} needs ground truth: simulation only")
@@ -341,7 +347,8 @@ def _insert(
     callback: Callable[[IterationSample], bool | None],
 ) -> tuple[StopReason, dict[str, NDArray]]:
     # d of the objective: the travel from the start to full depth
-    config = insertion_config(obj.depth_m + plan.standoff_m, spec)
+    config = dataclasses.replace(insertion_config(obj.depth_m + plan.standoff_m, spec),
+                                 depth_uncertainty_m=plan.depth_uncertainty_m)
     controller = CONTROLLERS[spec.controller]
     run = controller(devices.arm, devices.tactile, config, plan.task_frame, callback)
     return run.reason, run.series
