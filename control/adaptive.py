@@ -35,9 +35,11 @@ detected as a strain of at least ``wedged_px`` while the measured tip gains less
 ``wedge_progress_m`` along the axis over ``wedge_window_s``. The estimate then backs off
 ``back_off_m`` along the axis at ``back_off_speed_m_s`` (the ESC keeps wiggling, from a
 place where the edge no longer holds the tip), at most ``max_back_offs`` times a run.
-A strain of ``retreat_px`` or more backs off the same way whatever the progress: a key
-turned in its keyway is driven deeper by the ESC's advance while the strain climbs to the
-abort (L4 started at rz = -10 deg: 6 to 15 px over 25 s, each frame a little deeper).
+A strain of ``retreat_px`` or more backs off the same way whatever the progress, and faster
+(``retreat_speed_m_s``): a key turned in its keyway is driven deeper by the ESC's advance
+while the strain climbs to the abort (L4 started at rz = -10 deg: 6 to 15 px over 25 s, each
+frame a little deeper), and the insertion dither's upstroke can press a tip onto a sharp
+edge (00340 not chamfered: 11.7, 14.0, 15.4 px in three frames).
 
 In contact the paper's rotation gains set the pace: a key tilted 10 deg on its keyway turns
 back at about 0.065 deg/s (L4, rx = -10 deg: 150 s of its 212). ``rotation_gain_scale``
@@ -61,8 +63,9 @@ millimetres short of the opening or inside it (a real cell's errors: 7 mm short 
 on the twin's vision presets). The paper's test counts the travel from the start, so it
 claimed keys 1-7 mm short and pressed seated plugs to the timeout. ``InsertionConfig``'s
 ``depth_uncertainty_m`` (u) says how far off the start may be; esc-adaptive then feeds up to
-d + u and succeeds when the tip is *seated*: entered (``engaged_m`` deeper under strains
-below ``seated_px`` since the first touch, or deeper than any face could be), at least d - u
+d + u and succeeds when the tip is *seated*: entered (``engaged_m`` deeper within
+``entered_within_s`` under strains below ``seated_px`` since the first touch, or deeper than
+any face could be), at least d - u
 in, pressed (a strain felt within ``seated_pressed_s``) and no ``seated_progress_m`` deeper
 for ``seated_window_s`` (``SeatTest``). A tip stopped on a face has not entered, so it does
 not read as seated.
@@ -108,7 +111,10 @@ class AdaptiveConfig:
     back_off_m: float = 0.001  # then the estimate retreats this far along the axis ...
     back_off_speed_m_s: float = 0.001  # ... at this speed
     max_back_offs: int = 4  # per run
-    retreat_px: float = 12.0  # a strain this high backs off at once: 80% of the 15 px abort
+    retreat_px: float = 10.0  # a strain this high backs off at once, two thirds of the 15 px
+    # abort: from 12 px, an edge took the strain to 15 px within three frames
+    retreat_speed_m_s: float = 0.005  # ... at this speed, the envelope's after an abort (at
+    # 1 mm/s a frame gave back 0.07 mm)
     rotation_gain_scale: float = 6.0  # the ESC's rotation gains, times the paper's
     engaged_m: float = 0.002  # engaged: the tip this far past where it first felt a strain ...
     engaged_feed_px: float = 6.0  # ... where the feed goes on under strains below this ...
@@ -117,7 +123,8 @@ class AdaptiveConfig:
     # the insertion dither) ...
     seated_progress_m: float = 0.0002  # ... by this much ...
     seated_pressed_s: float = 1.5  # ... pressed within this long (a dither period) ...
-    seated_px: float = 6.0  # ... and entered under strains below this
+    seated_px: float = 6.0  # ... and entered under strains below this ...
+    entered_within_s: float = 20.0  # ... within this long: 2 mm at the ESC alone's 0.1 mm/s
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -146,6 +153,7 @@ class ContactAdaptation:
         self._t_prev_s: float | None = None
         self._pressed: deque[tuple[float, float]] = deque()  # (t_s, measured y) while pressed
         self._retreat_left_m = 0.0
+        self._retreat_speed_m_s = config.back_off_speed_m_s
         self._felt_at_y_m: float | None = None  # where a strain was last felt, until passed
         self._first_felt_y_m: float | None = None  # where a strain was first felt
         self._engaged = False  # the tip engaged_m past that, at the last frame
@@ -178,20 +186,22 @@ class ContactAdaptation:
         elif self._felt_at_y_m is not None and y_m > self._felt_at_y_m + c.resume_m:
             self._felt_at_y_m = None  # past what it met
         if self.backing_off:
-            step_m = min(self._retreat_left_m, c.back_off_speed_m_s * dt_s)
+            step_m = min(self._retreat_left_m, self._retreat_speed_m_s * dt_s)
             self._retreat_left_m -= step_m
             delta[_Y] = -step_m
         elif strain_px >= c.retreat_px:
             self.retreats += 1
-            self._retreat_left_m = c.back_off_m
-            self._pressed.clear()
+            self._back_off(c.retreat_speed_m_s)
         elif self._wedged(t_s, strain_px, y_m):
             self.back_offs += 1
-            self._retreat_left_m = c.back_off_m
-            self._pressed.clear()
+            self._back_off(c.back_off_speed_m_s)
         elif y_hat_m - y_m <= c.max_lead_m and y_hat_m < self._depth_m:
             delta[_Y] = min(self._feed_m_s(strain_px) * dt_s, self._depth_m - y_hat_m)
         return delta
+
+    def _back_off(self, speed_m_s: float) -> None:
+        self._retreat_left_m, self._retreat_speed_m_s = self.config.back_off_m, speed_m_s
+        self._pressed.clear()
 
     def _feed_m_s(self, strain_px: float) -> float:
         """The feed's speed: free while nothing is felt, and once engaged under light strain."""
@@ -215,25 +225,30 @@ class ContactAdaptation:
         return max(ys) - ys[0] < c.wedge_progress_m
 
 
-
 class SeatTest:
     """Seated: entered, at least ``seat_from_m`` in, pressed and no longer going deeper.
 
     - Entered: since the strain was first felt, the measured tip went ``engaged_m`` deeper than
-      it had ever been in frames whose strain stayed under ``seated_px``. Pressed on a face,
-      the fingers and the gel let the TCP on by a millimetre or two, but only as the strain
-      climbs (00296, not chamfered: 2 mm on with 14 px, the tip 0.7 mm in); in a hole the tip
-      slides in under the light strain of its walls. A start placed inside the opening can
-      slide to the bottom without a touch (00320: first felt at the bottom, 1.9 mm deeper
-      than counted), so a tip ``engaged_m`` deeper than the start's whole uncertainty has
-      entered too: the face lies at most ``uncertainty_m`` in.
+      it had ever been within ``entered_within_s``, in frames whose strain stayed under
+      ``seated_px``. Pressed on a face, the fingers and the gel let the TCP on by a millimetre
+      or two, but mostly as the strain climbs (00296, not chamfered: 2 mm on with 14 px, the
+      tip 0.7 mm in); in a hole the tip slides in under the light strain of its walls. Counted
+      over the whole run, a tip hovering on 00296's face crept 2.3 mm deeper in 215 s of
+      light frames (never more than 1.0 mm in 20 s; the TCP 2.5 mm on, the tip 0.5 mm in)
+      and read as seated; in the same socket a tip that entered gained 4 mm in 20 s. A
+      start placed inside the opening can slide to the bottom without a touch (00320: first
+      felt at the bottom, 1.9 mm deeper than counted), so a tip ``engaged_m`` deeper than the
+      start's whole uncertainty has entered too: the face lies at most ``uncertainty_m`` in.
     - Pressed: a strain felt (over the dead band) within the last ``seated_pressed_s``; at
       the bottom the ESC presses only at the bottom of its insertion dither, 3-4 px.
     - No longer deeper: the tip has not gone ``seated_progress_m`` past its deepest for
       ``seated_window_s``, which the insertion dither's +-0.5 mm does not fool (it is measured
-      against the deepest, not the last, frame).
+      against the deepest, not the last, frame). A back-off (``backing_off``: a wedge or a
+      strain near the abort) starts the window again: a tip backed off is being worked past
+      what holds it, not seated. Without that, a key jammed 5.5 mm into 00296's unchamfered
+      socket (of 7.3; the judge counts 5.8) read as seated while a retreat drew it back.
 
-    Pure: time, strain and the measured tip's y are arguments."""
+    Pure: time, strain, the measured tip's y and the back-off are arguments."""
 
     def __init__(self, config: AdaptiveConfig, seat_from_m: float, uncertainty_m: float,
                  ) -> None:
@@ -243,23 +258,32 @@ class SeatTest:
         self._deepest_m = -math.inf  # the deepest measured tip so far
         self._deepest_t_s = -math.inf  # when it last went seated_progress_m deeper
         self._stalled_from_m = -math.inf  # ... and how deep it was then
-        self._entered_m = 0.0  # gained on the deepest under light strain since first felt
+        self._gains: deque[tuple[float, float]] = deque()  # (t_s, m) on the deepest, light
+        self._entered = False
         self._felt = False
         self._pressed_t_s = -math.inf  # when a strain was last felt
 
-    def seated(self, t_s: float, strain_px: float, y_m: float) -> bool:
+    def seated(self, t_s: float, strain_px: float, y_m: float, backing_off: bool = False,
+               ) -> bool:
         c = self.config
         if not math.isfinite(y_m):
             return False
         if y_m > self._deepest_m:
             if self._felt and strain_px < c.seated_px:
-                self._entered_m += y_m - self._deepest_m
+                self._gain(t_s, y_m - self._deepest_m)
             self._deepest_m = y_m
-        if y_m > self._stalled_from_m + c.seated_progress_m:
-            self._stalled_from_m, self._deepest_t_s = y_m, t_s
+        if y_m > self._stalled_from_m + c.seated_progress_m or backing_off:
+            self._stalled_from_m, self._deepest_t_s = max(y_m, self._stalled_from_m), t_s
         if strain_px > 0.0:
             self._felt, self._pressed_t_s = True, t_s
-        entered = self._entered_m >= c.engaged_m or self._deepest_m >= self._past_any_face_m
-        return (entered and self._deepest_m >= self._seat_from_m
+        self._entered = self._entered or self._deepest_m >= self._past_any_face_m
+        return (self._entered and self._deepest_m >= self._seat_from_m
                 and t_s - self._deepest_t_s >= c.seated_window_s
                 and t_s - self._pressed_t_s <= c.seated_pressed_s)
+
+    def _gain(self, t_s: float, gain_m: float) -> None:
+        gains = self._gains
+        gains.append((t_s, gain_m))
+        while t_s - gains[0][0] > self.config.entered_within_s:
+            gains.popleft()
+        self._entered = self._entered or sum(m for _, m in gains) >= self.config.engaged_m

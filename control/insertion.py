@@ -308,7 +308,8 @@ def run_insertion(
             elif config.is_success(seen.insertion_error_m, seen.lateral_m):
                 reason = guarded.halt(StopReason.SUCCESS).reason
             elif (seat is not None and seen.lateral_m <= config.safety.lateral_limit_m
-                  and seat.seated(t_s, seen.strain_px, float(seen.theta_measured[_Y]))):
+                  and seat.seated(t_s, seen.strain_px, float(seen.theta_measured[_Y]),
+                                  adaptation is not None and adaptation.backing_off)):
                 reason = guarded.halt(StopReason.SEATED).reason
             elif t_s > config.timeout_s:
                 reason = guarded.halt(StopReason.TIMEOUT).reason

@@ -89,7 +89,8 @@ def test_the_feed_stops_at_full_depth() -> None:
 def test_a_wedge_backs_the_estimate_off_at_its_speed_a_bounded_number_of_times() -> None:
     config = AdaptiveConfig()
     adaptation = ContactAdaptation(config, depth_m=0.02)
-    y_hat, shifts = _run(adaptation, 200.0, strain_px=10.0, tip_y_m=lambda _: 0.0)
+    pressed_px = (config.wedged_px + config.retreat_px) / 2  # a wedge, not yet a retreat
+    y_hat, shifts = _run(adaptation, 200.0, strain_px=pressed_px, tip_y_m=lambda _: 0.0)
     assert adaptation.back_offs == config.max_back_offs
     assert y_hat == pytest.approx(-config.max_back_offs * config.back_off_m)
     assert min(shifts) >= -config.back_off_speed_m_s * DT_S - 1e-12
@@ -98,10 +99,13 @@ def test_a_wedge_backs_the_estimate_off_at_its_speed_a_bounded_number_of_times()
 
 
 def test_progress_under_strain_is_no_wedge() -> None:
-    adaptation = ContactAdaptation(AdaptiveConfig(), depth_m=0.02)
+    config = AdaptiveConfig()
+    adaptation = ContactAdaptation(config, depth_m=0.02)
+    pressed_px = (config.wedged_px + config.retreat_px) / 2
     y_hat = 0.0
-    for k in range(300):  # 20 s pressing at 10 px, but the tip gains 0.1 mm/s
-        y_hat += adaptation.shift(k * DT_S, 10.0, _theta(y_hat), _theta(1e-4 * k * DT_S))[1]
+    for k in range(300):  # 20 s pressed as a wedge is, but the tip gains 0.1 mm/s
+        y_hat += adaptation.shift(k * DT_S, pressed_px, _theta(y_hat),
+                                  _theta(1e-4 * k * DT_S))[1]
     assert adaptation.back_offs == 0 and y_hat == 0.0
 
 
@@ -111,7 +115,9 @@ def test_a_strain_near_the_abort_backs_off_at_once_whatever_the_progress() -> No
     y_hat, shifts = _run(adaptation, 2.0, strain_px=config.retreat_px,
                          tip_y_m=lambda y: y)  # the tip follows: no wedge
     assert adaptation.retreats >= 1 and adaptation.back_offs == 0
-    assert shifts[0] == 0.0 and shifts[1] < 0.0  # from the next frame on
+    assert shifts[0] == 0.0  # from the next frame on, faster than a wedge's back-off
+    assert shifts[1] == pytest.approx(-config.retreat_speed_m_s * DT_S)
+    assert config.retreat_speed_m_s > config.back_off_speed_m_s
     assert y_hat <= -config.back_off_m + 1e-12
 
 

@@ -49,6 +49,39 @@ def test_a_tip_entered_pressed_and_stalled_reads_as_seated_after_the_window() ->
     assert seated
 
 
+def test_a_tip_creeping_on_a_face_under_light_strain_has_not_entered() -> None:
+    """Hovering on a face, the pressed TCP gains a little at a time under light strains:
+    3 mm over 200 s is no entry, though the same 3 mm in 10 s is."""
+    seat = SeatTest(CONFIG, seat_from_m=-0.01, uncertainty_m=0.008)
+    seat.seated(0.0, 4.0, 0.0)
+    t_s, _ = _feed(seat, 0.1, 200.0, lambda t: 0.003 * t / 200.0, lambda t: 0.0)
+    _, seated = _feed(seat, t_s, 3 * CONFIG.seated_window_s, lambda t: 0.003, _dithered_press)
+    assert not seated
+    quick = SeatTest(CONFIG, seat_from_m=-0.01, uncertainty_m=0.008)
+    quick.seated(0.0, 4.0, 0.0)
+    t_s, _ = _feed(quick, 0.1, 10.0, lambda t: 0.003 * t / 10.0, lambda t: 0.0)
+    _, seated = _feed(quick, t_s, 1.2 * CONFIG.seated_window_s, lambda t: 0.003,
+                      _dithered_press)
+    assert seated
+
+
+def test_a_back_off_starts_the_window_again() -> None:
+    """Jammed short of the bottom, the strain near the abort: a tip being backed off is worked
+    past what holds it, so the seat waits a whole window from the back-off's end."""
+    seat = SeatTest(CONFIG, seat_from_m=0.004, uncertainty_m=0.003)
+    t_s = _enter(seat, bottom_m=0.006)
+    t_s, _ = _feed(seat, t_s, 0.8 * CONFIG.seated_window_s, lambda t: 0.006, _dithered_press)
+    for k in range(3):  # the retreat: 0.2 s drawing the tip back
+        assert not seat.seated(t_s + k * DT_S, 10.0, 0.006 - 0.0003 * k, backing_off=True)
+    t_s += 3 * DT_S
+    t_s, seated = _feed(seat, t_s, 0.9 * CONFIG.seated_window_s, lambda t: 0.0055,
+                        _dithered_press)
+    assert not seated
+    _, seated = _feed(seat, t_s, 0.2 * CONFIG.seated_window_s, lambda t: 0.0055,
+                      _dithered_press)
+    assert seated
+
+
 def test_a_tip_pressed_on_a_face_never_reads_as_seated() -> None:
     """The TCP goes on 2 mm into the fingers' compliance, but only as the strain climbs."""
     seat = SeatTest(CONFIG, seat_from_m=-0.01, uncertainty_m=0.003)
