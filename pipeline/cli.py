@@ -3,6 +3,11 @@
 Library code raises; entry points catch. A user never sees a traceback for bad input or a
 missing device: they get ``estac-<tool>: error: <message>`` on stderr and exit code 2
 (``--debug`` shows the traceback).
+
+A SIGTERM ends a tool as Ctrl-C does: raised in the main thread, it unwinds every ``finally``
+(the arm stopped, an experiment's workers killed) and the tool exits 143. Python's default
+for SIGTERM ends the process at once, with no ``finally`` run: an arm left servoing until
+the controller's own timeout, and spawned workers running on without a parent.
 """
 
 from __future__ import annotations
@@ -10,7 +15,9 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -162,23 +169,40 @@ def configure_logging(args: argparse.Namespace) -> None:
                                   else cv2.utils.logging.LOG_LEVEL_SILENT)
 
 
+class Terminated(BaseException):
+    """SIGTERM, as an exception: a BaseException, so no ``except Exception`` swallows it."""
+
+
+def _raise_terminated(_signum: int, _frame: object) -> None:
+    raise Terminated
+
+
 def run_tool(
     prog: str,
     parser: argparse.ArgumentParser,
     body: Callable[[argparse.Namespace], int],
     argv: Sequence[str] | None = None,
 ) -> int:
-    """Parse ``argv``, run ``body(args)`` and turn user errors into one line and exit code 2."""
+    """Parse ``argv``, run ``body(args)`` and turn user errors into one line and exit code 2;
+    Ctrl-C exits 130 and SIGTERM 143, each after every ``finally`` has run."""
     args = parser.parse_args(argv)
     configure_logging(args)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
     try:
         return body(args)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except USER_ERRORS as exc:
         if args.debug:
             raise
         message = str(exc) or type(exc).__name__
         print(f"{prog}: error: {message}", file=sys.stderr)
         return EXIT_USER_ERROR
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 
@@ -62,6 +66,53 @@ def test_the_workers_are_gone_when_the_caller_stops_early() -> None:
         next(results)
         results.close()  # as on Ctrl-C or an error in the caller
     assert not [p for p in __import__("multiprocessing").active_children() if p.is_alive()]
+
+
+def _record_pid_and_wait(path: str) -> None:
+    """Module-level (the workers import it): a job that says who runs it, then runs long."""
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(DEADLINE_S)
+
+
+TOOL = """
+import sys
+sys.path.insert(0, {tests!r})
+from estac.pipeline.cli import run_tool, tool_parser
+from estac.pipeline.workers import run_in_workers
+from test_pipeline_workers import _record_pid_and_wait
+
+def body(args):
+    for _ in run_in_workers(_record_pid_and_wait, [{pid_file!r}], workers=1):
+        pass
+    return 0
+
+if __name__ == "__main__":
+    sys.exit(run_tool("estac-test", tool_parser("estac-test", None), body, []))
+"""
+
+
+def test_a_sigterm_ends_a_tool_as_ctrl_c_does_and_its_workers_with_it(tmp_path) -> None:
+    """Python's default SIGTERM would end the tool with no finally run: its worker (or an
+    arm) left running."""
+    pid_file, script = tmp_path / "worker.pid", tmp_path / "tool.py"
+    script.write_text(TOOL.format(tests=str(Path(__file__).parent), pid_file=str(pid_file)))
+    tool = subprocess.Popen([sys.executable, str(script)], stderr=subprocess.PIPE, text=True)
+    worker_pid = None
+    try:
+        deadline_s = time.monotonic() + DEADLINE_S
+        while not (pid_file.exists() and pid_file.read_text()):
+            assert tool.poll() is None and time.monotonic() < deadline_s, "no worker started"
+            time.sleep(0.1)
+        worker_pid = int(pid_file.read_text())
+        tool.send_signal(signal.SIGTERM)
+        _, stderr = tool.communicate(timeout=30)  # an orphaned worker would hold stderr open
+        assert tool.returncode == 128 + signal.SIGTERM
+        assert "estac-test: terminated" in stderr
+        assert not Path(f"/proc/{worker_pid}").exists()  # killed and reaped before the end
+    finally:
+        tool.kill()  # nothing, once it has ended
+        if worker_pid is not None and Path(f"/proc/{worker_pid}").exists():
+            os.kill(worker_pid, signal.SIGKILL)
 
 
 def _trial_or_crash(job: TrialJob) -> dict[str, object]:
