@@ -56,7 +56,9 @@ stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm
 time), and the path holds where the tip found no face, which lets it move faster: the
 spiral at 0.5 mm/s, the twist sweep at 1 deg/s. A strain met on the spiral keeps the offset
 it reached (``keep_spiral_contact``): there the tip has found the opening's edge, and going
-back to the centre threw the find away (L4, 2.5 mm off: a timeout, 250 s with it).
+back to the centre threw the find away (L4, 2.5 mm off: a timeout, 250 s with it). Until
+the tip has engaged, a strain met in the twist sweep is the face's too (``engaged`` goes to
+the search as its ``entered``): later searches leave the sweep out instead of ending.
 
 Where full depth lies is known only as well as the start: a vision start may be placed
 millimetres short of the opening or inside it (a real cell's errors: 7 mm short and 5 mm deep
@@ -163,6 +165,11 @@ class ContactAdaptation:
     @property
     def backing_off(self) -> bool:
         return self._retreat_left_m > 0.0
+
+    @property
+    def engaged(self) -> bool:
+        """The tip ``engaged_m`` past where it first felt a strain, at the last frame."""
+        return self._engaged
 
     def shift(self, t_s: float, strain_px: float, theta_hat: NDArray,
               theta_measured: NDArray) -> NDArray:

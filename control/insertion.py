@@ -323,7 +323,8 @@ def run_insertion(
                     desired = esc.command(t_s)
                 else:
                     offset = search.offset(t_s, esc.theta_hat, seen.strain_px,
-                                           float(seen.theta_measured[1]))
+                                           float(seen.theta_measured[1]),
+                                           adaptation is None or adaptation.engaged)
                     esc.clip(*search.estimate_bounds(offset))
                     desired = esc.command(t_s) + offset
                 verdict = guarded.servo(desired, seen.strain_px, seen.age_s)

@@ -20,11 +20,16 @@ Strain ends it for good: a key already in its keyway, stalled on a pin, must not
 or dragged (the strain abort would stop the run). With ``keep_spiral_contact``
 (esc-adaptive), a strain met on the spiral instead ends the search where it is, as progress
 does: on a face, a strain the lateral path meets is the opening's edge; a later stall
-searches again around it.
+searches again around it. There a strain met in the twist sweep before the tip has entered
+anything (``entered``: esc-adaptive's engaged) is the face's too, not a key's in its keyway:
+the path goes back to the centre and later searches leave the sweep out. Ended for good
+instead, 7 of 12 failed vision starts traced had no search left after a press of 6.0-6.3 px
+on the face or the opening's edge (00340 not chamfered, 1.5-3.7 mm off: 5 of 5).
 
 With ``hold_s`` (esc-adaptive), the path also holds still where the tip found no face: a
 frame with no strain with the measured tip ``face_margin_m`` deeper than it got the last
-time the face was felt. On a face each bottom of the insertion dither (0.7 Hz) shows a
+time the face was felt, pressed (the tip past the ESC's estimate, the insertion dither's
+centre). On a face each bottom of the insertion dither (0.7 Hz) shows a
 strain and goes no deeper; over the opening the tip goes deeper with none, a second or so
 before the ESC's estimate has gained enough to end the search. Held there for ``hold_s``,
 the ESC pushes the tip in; without progress the path goes on, and only a strain felt again
@@ -133,6 +138,7 @@ class SpiralSearch:
         self._t_prev_s: float | None = None  # last sample while searching
         self._stall_y_m = 0.0
         self._disabled = False  # a contact ended the search for good
+        self._sweep_dropped = False  # a contact on the face dropped the twist sweep for good
         self._face_y_m: float | None = None  # the tip's deepest, the last time a strain was felt
         self._pressing = False  # whether the last frame felt a strain
         self._hold_until_s: float | None = None  # the path holds until then (no face was felt)
@@ -144,14 +150,16 @@ class SpiralSearch:
         return self._t_prev_s is not None
 
     def offset(self, t_s: float, theta_hat: NDArray, strain_px: float,
-               tip_y_m: float = math.nan) -> NDArray:
+               tip_y_m: float = math.nan, entered: bool = True) -> NDArray:
         """The offset (6,) to add to the ESC's command at ``t_s``, given its estimate, the
-        strain just measured and the measured tip along the axis (NaN: unknown, never holds).
+        strain just measured, the measured tip along the axis (NaN: unknown, never holds)
+        and whether the tip has entered something past where it first touched (with
+        ``keep_spiral_contact``: until then a contact in the twist sweep is the face's).
         Times must not decrease."""
         y_m = float(theta_hat[_Y])
         if self._disabled:
             return self._centre.copy()
-        face_missing = self._face_missing(strain_px, tip_y_m)
+        face_missing = self._face_missing(strain_px, tip_y_m, y_m)
         if self._t_prev_s is None:
             if strain_px > self.config.contact_px:
                 self._history.clear()  # a stall while pressing on something is no hover
@@ -162,6 +170,9 @@ class SpiralSearch:
             self._stop()
         elif strain_px > self.config.contact_px and self._keeps_contact():
             self._centre, self._path_s = self._along_path(), 0.0  # the opening's edge, met
+            self._stop()
+        elif strain_px > self.config.contact_px and self.config.keep_spiral_contact and not entered:
+            self._path_s, self._sweep_dropped = 0.0, True  # the face: later searches spiral
             self._stop()
         elif strain_px > self.config.contact_px:  # touching: back to the centre, and done
             self._path_s = 0.0
@@ -178,9 +189,18 @@ class SpiralSearch:
             self._t_prev_s = t_s
         return self._along_path()
 
-    def _face_missing(self, strain_px: float, tip_y_m: float) -> bool:
-        """Whether this frame finds no face where one was last felt; tracks the face's depth."""
+    def _face_missing(self, strain_px: float, tip_y_m: float, estimate_y_m: float) -> bool:
+        """Whether this frame finds no face where one was last felt; tracks the face's depth.
+
+        A face is a strain felt with the tip at or past the estimate, the insertion dither's
+        centre: pressed. Drawn back from a face, the gel shows a strain too (3-4 px at the
+        dither's top, the tip 0.3 mm shallower than its centre: L2 from a vision start).
+        Taken for a face, it made the next frames "deeper than the face", and the path held
+        at every dither period: 1.1 deg into its twist sweep after 260 s."""
         if not math.isfinite(tip_y_m):
+            return False
+        if strain_px > 0.0 and tip_y_m < estimate_y_m:  # felt drawn back: no face
+            self._pressing = False
             return False
         if strain_px > 0.0:  # on the face: its depth is the deepest the tip got this time
             pressing = self._pressing and self._face_y_m is not None
@@ -226,7 +246,7 @@ class SpiralSearch:
     def _phase_s(self) -> tuple[float, float]:
         """(time into the path's present cycle, the twist sweep's length in it)."""
         c = self.config
-        sweep_s = 4.0 * c.twist_range_rad / c.twist_speed_rad_s
+        sweep_s = 0.0 if self._sweep_dropped else 4.0 * c.twist_range_rad / c.twist_speed_rad_s
         spiral_s = 2.0 * c.max_radius_m**2 / (2.0 * c.pitch_m / (2.0 * math.pi)) / c.speed_m_s
         return math.fmod(self._path_s, sweep_s + spiral_s), sweep_s
 

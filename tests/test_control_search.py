@@ -42,12 +42,12 @@ def test_the_spiral_turns_are_one_pitch_apart():
         assert x == pytest.approx(n * PITCH_M, rel=1e-9) and abs(z) < 1e-12
 
 
-def _feed(search, times_s, ys_m, strain_px=0.0):
+def _feed(search, times_s, ys_m, strain_px=0.0, entered=True):
     """The offsets for estimates that have the insertion axis at ``ys_m`` and nothing else."""
     thetas = np.zeros((len(ys_m), 6))
     thetas[:, 1] = ys_m
-    return np.array([search.offset(t, theta, strain_px) for t, theta in zip(times_s, thetas,
-                                                                            strict=True)])
+    return np.array([search.offset(t, theta, strain_px, math.nan, entered)
+                     for t, theta in zip(times_s, thetas, strict=True)])
 
 
 def test_no_search_while_the_insertion_advances():
@@ -119,15 +119,36 @@ def test_with_keep_spiral_contact_an_edge_met_on_the_spiral_keeps_the_offset():
     assert search.searching and search.searches == 2
 
 
-def test_with_keep_spiral_contact_a_strain_in_the_twist_sweep_still_ends_it_at_the_centre():
+def _contact_in_the_sweep(search, config, dt, entered):
+    """Stalled, 10 s into the twist sweep, then a contact; returns the time after it."""
+    t = np.arange(0.0, config.stall_window_s + 10.0, dt)
+    _feed(search, t, np.full(t.size, 0.0004), entered=entered)
+    t2 = t[-1] + dt * np.arange(1, 30)
+    pressed = _feed(search, t2, np.full(t2.size, 0.0004), config.contact_px + 1, entered)
+    assert not search.searching and not pressed.any()  # back at the centre
+    return t2[-1]
+
+
+def test_with_keep_spiral_contact_a_strain_in_the_twist_sweep_once_entered_ends_it_for_good():
     config = SearchConfig(keep_spiral_contact=True)
     search = SpiralSearch(config)
     dt = 1 / 15
-    t = np.arange(0.0, config.stall_window_s + 10.0, dt)
-    _feed(search, t, np.full(t.size, 0.0004))  # 10 s into the sweep
-    t2 = t[-1] + dt * np.arange(1, 30)
-    pressed = _feed(search, t2, np.full(t2.size, 0.0004), strain_px=config.contact_px + 1)
-    assert not search.searching and not pressed.any()
+    t_s = _contact_in_the_sweep(search, config, dt, entered=True)
+    t3 = t_s + dt * np.arange(1, 900)  # a key in its keyway: the ESC alone goes on
+    after = _feed(search, t3, np.full(t3.size, 0.0004))
+    assert search.searches == 1 and not after.any()
+
+
+def test_with_keep_spiral_contact_the_face_met_in_the_twist_sweep_drops_the_sweep():
+    # not entered, the contact is the face's: later stalls search the spiral alone
+    config = SearchConfig(keep_spiral_contact=True)
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t_s = _contact_in_the_sweep(search, config, dt, entered=False)
+    t3 = t_s + dt * np.arange(1, round((config.stall_window_s + 20.0) / dt))
+    after = _feed(search, t3, np.full(t3.size, 0.0004), entered=False)
+    assert search.searching and search.searches == 2
+    assert not after[:, 4].any() and np.hypot(after[-1, 0], after[-1, 2]) > 0
 
 def _stall_on_a_face(search, config, dt, face_y_m=0.0009):
     """A stall on a face: the insertion dither (0.7 Hz) bottoms on it with a strain each time;
@@ -156,6 +177,19 @@ def test_deeper_than_the_face_with_no_strain_holds_the_path_then_it_goes_on():
     later = [search.offset(t_s + k * dt, theta, 0.0, 0.001) for k in range(33, 40)]
     assert np.abs(later[-1] - held[0]).max() > 0  # no progress after hold_s: it goes on ...
     assert search.holds == 1  # ... and holds again only once a face has been felt again
+
+
+def test_a_strain_felt_drawn_back_from_the_face_is_no_face_and_never_holds():
+    # drawn back past the dither's centre, the gel shows a strain too; the next frame is
+    # deeper than that, with none, and is no opening
+    config = SearchConfig(hold_s=2.0)
+    search = SpiralSearch(config)
+    dt = 1 / 15
+    t_s, theta = _stall_on_a_face(search, config, dt)
+    drawn_back_m = theta[1] - 0.0003
+    path = [search.offset(t_s + dt, theta, 3.5, drawn_back_m)]
+    path += [search.offset(t_s + k * dt, theta, 0.0, drawn_back_m + 0.0001) for k in range(2, 9)]
+    assert search.holds == 0 and np.abs(path[-1] - path[0]).max() > 0
 
 
 def test_without_hold_s_the_path_never_holds():
