@@ -127,7 +127,9 @@ class SpiralSearch:
     A stall does not count while the strain is above ``contact_px``. Strain above it
     during a search means the tip presses on something it is already engaged with (a key in
     its keyway, stalled on a pin, that the sweep turns): the offset returns to the centre and
-    no search starts again, so the ESC goes on as the paper's.
+    no search starts again, so the ESC goes on as the paper's. With ``keep_spiral_contact``
+    it does so only in the twist sweep, once the tip has ``entered`` (the module's
+    docstring says what it does otherwise).
     """
 
     def __init__(self, config: SearchConfig) -> None:
