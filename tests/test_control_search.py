@@ -86,21 +86,6 @@ def test_a_stall_starts_a_slow_twist_sweep_then_a_spiral_and_progress_ends_it():
     assert np.hypot(held[0, 0], held[0, 2]) > 0
 
 
-def test_contact_returns_to_the_centre_and_ends_the_search_for_good():
-    config = SearchConfig()
-    search = SpiralSearch(config)
-    dt = 1 / 15
-    t = np.arange(0.0, config.stall_window_s + 10.0, dt)
-    before = _feed(search, t, np.full(t.size, 0.0004))  # stalled: 10 s into the sweep
-    assert search.searching and before[-1, 4] > 0
-    t2 = t[-1] + dt * np.arange(1, 30)  # pressing on something: a key already in its keyway
-    pressed = _feed(search, t2, np.full(t2.size, 0.0004), strain_px=config.contact_px + 1)
-    assert not search.searching and not pressed.any()  # back where the search began
-    t3 = t2[-1] + dt * np.arange(1, 900)  # free and stalled again: the ESC alone goes on
-    after = _feed(search, t3, np.full(t3.size, 0.0004))
-    assert search.searches == 1 and not after.any()
-
-
 def test_with_keep_spiral_contact_an_edge_met_on_the_spiral_keeps_the_offset():
     config = SearchConfig(keep_spiral_contact=True)
     search = SpiralSearch(config)
@@ -122,19 +107,23 @@ def test_with_keep_spiral_contact_an_edge_met_on_the_spiral_keeps_the_offset():
 def _contact_in_the_sweep(search, config, dt, entered):
     """Stalled, 10 s into the twist sweep, then a contact; returns the time after it."""
     t = np.arange(0.0, config.stall_window_s + 10.0, dt)
-    _feed(search, t, np.full(t.size, 0.0004), entered=entered)
+    before = _feed(search, t, np.full(t.size, 0.0004), entered=entered)
+    assert search.searching and before[-1, 4] > 0
     t2 = t[-1] + dt * np.arange(1, 30)
     pressed = _feed(search, t2, np.full(t2.size, 0.0004), config.contact_px + 1, entered)
-    assert not search.searching and not pressed.any()  # back at the centre
+    assert not search.searching and not pressed.any()  # back where the search began
     return t2[-1]
 
 
-def test_with_keep_spiral_contact_a_strain_in_the_twist_sweep_once_entered_ends_it_for_good():
-    config = SearchConfig(keep_spiral_contact=True)
+@pytest.mark.parametrize("keep_spiral_contact", [False, True])
+def test_a_contact_in_the_twist_sweep_once_entered_ends_the_search_for_good(
+        keep_spiral_contact):
+    # a key already in its keyway, pressing on something: the ESC alone goes on
+    config = SearchConfig(keep_spiral_contact=keep_spiral_contact)
     search = SpiralSearch(config)
     dt = 1 / 15
     t_s = _contact_in_the_sweep(search, config, dt, entered=True)
-    t3 = t_s + dt * np.arange(1, 900)  # a key in its keyway: the ESC alone goes on
+    t3 = t_s + dt * np.arange(1, 900)  # free and stalled again
     after = _feed(search, t3, np.full(t3.size, 0.0004))
     assert search.searches == 1 and not after.any()
 
