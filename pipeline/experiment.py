@@ -272,12 +272,14 @@ def build_jobs(
     assets_dir: str | None = None,
     sensor_errors: bool = True,
     twin: tuple[tuple[str, float], ...] = (),
+    lock_chamfer_mm: float = LOCK_CHAMFER_MM,
 ) -> list[TrialJob]:
-    """Every trial of the request, in a stable order."""
+    """Every trial of the request, in a stable order; the locks built with
+    ``lock_chamfer_mm`` on their key tips and keyway mouths."""
     jobs = []
     for object_id in objects:
         is_lock = object_id in LOCK_IDS
-        chamfers = (LOCK_CHAMFER_MM,) if is_lock else (PAPER_CHAMFER_MM,)
+        chamfers = (lock_chamfer_mm,) if is_lock else (PAPER_CHAMFER_MM,)
         if preset.chamfered_and_not and not is_lock:
             chamfers = (PAPER_CHAMFER_MM, 0.0)
         inits = preset.lock_inits if is_lock and preset.lock_inits else preset.inits
@@ -616,6 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--assets", type=Path, help="folder of the AutoMate meshes")
     add_sensor_arguments(parser, "vision starts")
     add_twin_argument(parser)
+    parser.add_argument("--lock-chamfer-mm", type=float, default=LOCK_CHAMFER_MM, metavar="MM",
+                        help="the locks built with this chamfer on key tips and keyway mouths "
+                        f"(default: as designed, {LOCK_CHAMFER_MM:g})")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     return parser
 
@@ -659,8 +664,23 @@ def _request(args: argparse.Namespace, name: str) -> tuple[Preset, list[TrialJob
     from estac.models.twin_parameters import TwinParameters
 
     twin = TwinParameters.parse(args.twin).changes
-    return preset, build_jobs(preset, _objects(preset, args), trials, controller, max_time_s,
-                              assets, args.sensor_errors, twin)
+    objects = _objects(preset, args)
+    if args.lock_chamfer_mm != LOCK_CHAMFER_MM:
+        _check_lock_chamfer(objects, args.lock_chamfer_mm)
+    return preset, build_jobs(preset, objects, trials, controller, max_time_s, assets,
+                              args.sensor_errors, twin, args.lock_chamfer_mm)
+
+
+def _check_lock_chamfer(objects: Sequence[str], chamfer_mm: float) -> None:
+    """Refuse, before any trial runs, a chamfer one of the requested locks cannot take."""
+    from estac.models.catalogue import ChamferError, check_chamfer_finite
+
+    try:
+        check_chamfer_finite(chamfer_mm)
+        for lock_id in (object_id for object_id in objects if object_id in LOCK_IDS):
+            get_object(lock_id, chamfer_mm=chamfer_mm)
+    except ChamferError as exc:
+        raise ValueError(f"--lock-chamfer-mm {exc.detail}") from exc
 
 
 def _preset_names(name: str) -> tuple[str, ...]:

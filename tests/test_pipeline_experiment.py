@@ -91,6 +91,17 @@ def test_presets_follow_the_papers_protocols():
     assert len(smoke) <= 3 and all(j.max_time_s <= 60 for j in smoke)
 
 
+def test_a_lock_chamfer_rebuilds_the_locks_alone_on_the_same_starts():
+    vision = PRESETS["vision"]
+    designed = build_jobs(vision, ["L1", "00296"], 1, "esc", 900.0)
+    bevelled = build_jobs(vision, ["L1", "00296"], 1, "esc", 900.0, lock_chamfer_mm=0.6)
+    assert {j.chamfer_mm for j in bevelled if j.object_id == "L1"} == {0.6}
+    assert [j for j in bevelled if j.object_id == "00296"] == [
+        j for j in designed if j.object_id == "00296"]
+    lock = [(a, b) for a, b in zip(designed, bevelled, strict=True) if a.object_id == "L1"]
+    assert all(a.seed == b.seed and a.key != b.key for a, b in lock)
+
+
 def test_random_starts_are_drawn_from_the_seed_within_the_papers_ranges():
     jobs = [TrialJob("random-6dof", "L2", 0.3, "random6dof", i, "esc", 900.0) for i in range(20)]
     thetas = np.array([start_theta(job) for job in jobs])
@@ -261,6 +272,8 @@ def test_paper_results_spot_checks():
         (["smoke", "--controller", "pid"],
          "--controller must be one of esc, esc-search, esc-adaptive, cma"),
         (["smoke", "--max-time-s", "-5"], "--max-time-s must be > 0"),
+        (["smoke", "--lock-chamfer-mm", "2"], "--lock-chamfer-mm 2 is too large for L4"),
+        (["smoke", "--lock-chamfer-mm", "-1"], "--lock-chamfer-mm must be finite and >= 0"),
         (["smoke", "--ray", "auto"],
          "--ray auto: cannot connect" if RAY_INSTALLED else "'ray' package"),
     ],
