@@ -91,6 +91,7 @@ RESULT_COLUMNS = (
 )
 # the physical parameters changed from the twin's defaults (empty: none), part of the key
 TWIN_COLUMN = "twin"
+LOCK_DEPTH_NAME = "lock_depth_mm"  # --lock-depth-mm, in the twin column
 COLUMNS = (*KEY_COLUMNS, "spec_id", "seed", "max_time_s", *START_COLUMNS, *RESULT_COLUMNS,
            TWIN_COLUMN)
 COLUMNS_BEFORE_TWIN = COLUMNS[:-1]  # files written before --twin: read as the defaults'
@@ -166,6 +167,19 @@ class TrialJob:
     assets_dir: str | None = None
     sensor_errors: bool = True  # vision starts with a real cell's error budget
     twin: tuple[tuple[str, float], ...] = ()  # physical parameters changed (TwinParameters)
+    # the run's --lock-depth-mm (lock id, mm), on its locks' jobs only: the travel that
+    # counts as in for the locks it names
+    lock_depths_mm: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def depth_m(self) -> float | None:
+        """The travel that counts as in for this job's object (None: its whole depth)."""
+        depth_mm = dict(self.lock_depths_mm).get(self.object_id)
+        return None if depth_mm is None else depth_mm * 1e-3
+
+    @property
+    def lock_depths_text(self) -> str:
+        return ",".join(f"{lock}:{depth_mm:g}" for lock, depth_mm in self.lock_depths_mm)
 
     @property
     def sensors(self) -> VisionErrorBudget | None:
@@ -180,12 +194,17 @@ class TrialJob:
         """A hash of the trial's whole definition; a row counts for this job only with it."""
         return spec_id(self.object_id, self.assets_dir, self.chamfer_mm, self.init,
                        self.seed, self.controller, self.max_time_s,
-                       "" if self.sensors is None else repr(self.sensors), self.twin)
+                       "" if self.sensors is None else repr(self.sensors), self.twin,
+                       self.lock_depths_text)
 
     @property
     def twin_text(self) -> str:
-        """The ``twin`` column: ``name=value`` pairs, empty for the twin's defaults."""
-        return " ".join(f"{name}={value!r}" for name, value in self.twin)
+        """The ``twin`` column: ``name=value`` pairs, empty for the twin's defaults; a run's
+        ``--lock-depth-mm`` as ``lock_depth_mm=L1:16,L3:6.6`` on its locks' rows."""
+        pairs = [f"{name}={value!r}" for name, value in self.twin]
+        if self.lock_depths_mm:
+            pairs.append(f"{LOCK_DEPTH_NAME}={self.lock_depths_text}")
+        return " ".join(pairs)
 
     @property
     def key(self) -> tuple[str, ...]:
@@ -223,17 +242,19 @@ def estac_version() -> str:
 @functools.lru_cache(maxsize=4096)
 def spec_id(object_id: str, assets_dir: str | None, chamfer_mm: float, init: str, seed: int,
             controller: str, max_time_s: float, sensors: str = "",
-            twin: tuple[tuple[str, float], ...] = ()) -> str:
+            twin: tuple[tuple[str, float], ...] = (), lock_depths: str = "") -> str:
     """16 hex digits of sha256 over what changes a trial's outcome besides its key;
     ``sensors``: the vision error budget, when a vision start has one (empty: ideal sensors,
     as every row before the budget was); ``twin``: the physical parameters changed (none:
-    the rows before ``--twin`` keep their spec)."""
+    the rows before ``--twin`` keep their spec); ``lock_depths``: a run's --lock-depth-mm."""
     parts = [object_definition(object_id, assets_dir), f"{float(chamfer_mm):.3f}", init,
              str(seed), controller, f"{float(max_time_s):g}", estac_version()]
     if sensors:
         parts.append(sensors)
     if twin:
         parts.append("twin " + " ".join(f"{name}={value!r}" for name, value in twin))
+    if lock_depths:
+        parts.append(f"{LOCK_DEPTH_NAME} {lock_depths}")
     text = "|".join(parts)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -273,9 +294,11 @@ def build_jobs(
     sensor_errors: bool = True,
     twin: tuple[tuple[str, float], ...] = (),
     lock_chamfer_mm: float = LOCK_CHAMFER_MM,
+    lock_depths_mm: tuple[tuple[str, float], ...] = (),
 ) -> list[TrialJob]:
     """Every trial of the request, in a stable order; the locks built with
-    ``lock_chamfer_mm`` on their key tips and keyway mouths."""
+    ``lock_chamfer_mm`` on their key tips and keyway mouths, and counted in at the travels
+    of ``lock_depths_mm`` (lock id, mm) for those it names."""
     jobs = []
     for object_id in objects:
         is_lock = object_id in LOCK_IDS
@@ -285,7 +308,7 @@ def build_jobs(
         inits = preset.lock_inits if is_lock and preset.lock_inits else preset.inits
         jobs += [
             TrialJob(preset.name, object_id, chamfer_mm, init, trial, controller, max_time_s,
-                     assets_dir, sensor_errors, twin)
+                     assets_dir, sensor_errors, twin, lock_depths_mm if is_lock else ())
             for chamfer_mm in chamfers for init in inits for trial in range(trials)
         ]
     return jobs
@@ -331,7 +354,7 @@ def run_job(job: TrialJob) -> dict[str, object]:
         if init.mode == "random6dof":
             init = InitSpec("perturb", tuple(float(v) for v in start_theta(job)))
         spec = TrialSpec(seed=job.seed, init=init, controller=job.controller,
-                         max_time_s=job.max_time_s)
+                         max_time_s=job.max_time_s, depth_m=job.depth_m)
         twin = TwinParameters(job.twin)
         with build_sim_devices(obj, job.seed, job.sensors, twin) as devices:
             result = run_trial(devices, obj, spec).to_json()
@@ -621,6 +644,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lock-chamfer-mm", type=float, default=LOCK_CHAMFER_MM, metavar="MM",
                         help="the locks built with this chamfer on key tips and keyway mouths "
                         f"(default: as designed, {LOCK_CHAMFER_MM:g})")
+    parser.add_argument("--lock-depth-mm", nargs="+", default=[], metavar="LOCK=MM",
+                        help="count a lock's key in at this travel past the mouth (d of "
+                        "L_insertion and the judge's full depth), e.g. L3=6.6; the geometry "
+                        "stays as designed (default: each lock's whole depth)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     return parser
 
@@ -667,8 +694,39 @@ def _request(args: argparse.Namespace, name: str) -> tuple[Preset, list[TrialJob
     objects = _objects(preset, args)
     if args.lock_chamfer_mm != LOCK_CHAMFER_MM:
         _check_lock_chamfer(objects, args.lock_chamfer_mm)
+    lock_depths_mm = parse_lock_depths(args.lock_depth_mm, objects)
     return preset, build_jobs(preset, objects, trials, controller, max_time_s, assets,
-                              args.sensor_errors, twin, args.lock_chamfer_mm)
+                              args.sensor_errors, twin, args.lock_chamfer_mm, lock_depths_mm)
+
+
+def parse_lock_depths(entries: Sequence[str], objects: Sequence[str],
+                      ) -> tuple[tuple[str, float], ...]:
+    """``--lock-depth-mm`` entries (``L3=6.6``) as (lock id, mm) pairs in lock order; a lock
+    the run does not include, named twice, or a travel outside (1.5 mm, its whole depth] is
+    refused in one line: 1.5 mm is the judge's tolerance, so less would count at the mouth."""
+    from estac.pipeline.trial import JUDGE_DEPTH_TOLERANCE_M
+
+    depths: dict[str, float] = {}
+    for entry in entries:
+        lock, equals, text = entry.partition("=")
+        prefix = f"--lock-depth-mm {entry}"
+        if not equals or lock not in LOCK_IDS:
+            raise ValueError(f"{prefix}: want LOCK=MM with LOCK one of {', '.join(LOCK_IDS)}")
+        if lock not in objects:
+            raise ValueError(f"{prefix}: this run does not include {lock}")
+        if lock in depths:
+            raise ValueError(f"{prefix}: {lock} is named twice")
+        try:
+            depth_mm = float(text)
+        except ValueError:
+            raise ValueError(f"{prefix}: {text!r} is not a number of millimetres") from None
+        whole_mm = get_object(lock).depth_m * 1e3
+        least_mm = JUDGE_DEPTH_TOLERANCE_M * 1e3
+        if not (math.isfinite(depth_mm) and least_mm < depth_mm <= whole_mm):
+            raise ValueError(f"{prefix}: must be above {least_mm:g} mm (the judge's tolerance) "
+                             f"and at most {lock}'s whole depth, {whole_mm:g} mm")
+        depths[lock] = depth_mm
+    return tuple((lock, depths[lock]) for lock in LOCK_IDS if lock in depths)
 
 
 def _check_lock_chamfer(objects: Sequence[str], chamfer_mm: float) -> None:

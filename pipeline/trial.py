@@ -148,6 +148,9 @@ class TrialSpec:
     segmenter_options: SegmenterOptions = field(default_factory=SegmenterOptions)
     max_time_s: float = 900.0  # insertion time budget, the sensor's clock
     standoff_m: float = 0.0  # start this far out of the hole along the axis (paper: 0)
+    # the travel past the mouth that counts as in (d of L_insertion, and the judge's full
+    # depth); None: the object's whole depth. The geometry stays as it is.
+    depth_m: float | None = None
 
     def __post_init__(self) -> None:
         for registry, name in ((CONTROLLERS, self.controller), (ESTIMATORS, self.estimator),
@@ -157,6 +160,17 @@ class TrialSpec:
             raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
         if not (math.isfinite(self.standoff_m) and self.standoff_m >= 0):
             raise ValueError(f"standoff_m must be >= 0, got {self.standoff_m}")
+        if self.depth_m is not None and not (math.isfinite(self.depth_m) and self.depth_m > 0):
+            raise ValueError(f"depth_m must be > 0, got {self.depth_m}")
+
+    def required_depth_m(self, obj: InsertionObject) -> float:
+        """The travel that counts as in: ``depth_m``, at most the object's whole depth."""
+        if self.depth_m is None:
+            return obj.depth_m
+        if self.depth_m > obj.depth_m + 1e-9:
+            raise ValueError(f"depth_m {self.depth_m * 1e3:g} mm is deeper than "
+                             f"{obj.object_id} goes ({obj.depth_m * 1e3:g} mm)")
+        return self.depth_m
 
 
 @dataclass
@@ -346,8 +360,9 @@ def _insert(
     devices: Devices, plan: StartPlan, obj: InsertionObject, spec: TrialSpec,
     callback: Callable[[IterationSample], bool | None],
 ) -> tuple[StopReason, dict[str, NDArray]]:
-    # d of the objective: the travel from the start to full depth
-    config = dataclasses.replace(insertion_config(obj.depth_m + plan.standoff_m, spec),
+    # d of the objective: the travel from the start to the depth that counts as in
+    depth_m = spec.required_depth_m(obj) + plan.standoff_m
+    config = dataclasses.replace(insertion_config(depth_m, spec),
                                  depth_uncertainty_m=plan.depth_uncertainty_m)
     controller = CONTROLLERS[spec.controller]
     run = controller(devices.arm, devices.tactile, config, plan.task_frame, callback)
@@ -360,14 +375,18 @@ def insertion_config(depth_m: float, spec: TrialSpec) -> InsertionConfig:
                            timeout_s=spec.max_time_s)
 
 
-def judge(obj: InsertionObject, truth: tuple[float, float] | None) -> str | None:
+def judge(
+    obj: InsertionObject, truth: tuple[float, float] | None, required_depth_m: float | None = None
+) -> str | None:
     """Ground truth's verdict on the held tip, whatever the controller claims: INSERTED at
-    full depth on a hole's axis (``Devices.true_insertion_m``: depth, distance from the axis),
-    NOT_INSERTED otherwise, None without ground truth (hardware)."""
+    full depth (or ``required_depth_m``, ``TrialSpec.depth_m``) on a hole's axis
+    (``Devices.true_insertion_m``: depth, distance from the axis), NOT_INSERTED otherwise,
+    None without ground truth (hardware)."""
     if truth is None:
         return None
     depth_m, lateral_m = truth
-    at_depth = depth_m >= obj.depth_m - JUDGE_DEPTH_TOLERANCE_M
+    full_m = obj.depth_m if required_depth_m is None else required_depth_m
+    at_depth = depth_m >= full_m - JUDGE_DEPTH_TOLERANCE_M
     return INSERTED if at_depth and lateral_m <= JUDGE_LATERAL_TOLERANCE_M else NOT_INSERTED
 
 
@@ -407,7 +426,7 @@ def run_trial(
         series = {**series, "true_depth_m": np.asarray(true_depth_m)}
     final_theta = plan.task_frame.theta(devices.arm.tcp_pose())
     truth = devices.true_insertion_m()
-    verdict = judge(obj, truth)
+    verdict = judge(obj, truth, spec.required_depth_m(obj))
     success = reason.is_success and verdict != NOT_INSERTED
     result = TrialResult(
         object_id=obj.object_id,

@@ -150,6 +150,33 @@ def test_a_late_objective_turns_the_gradient_estimate_past_the_high_pass_lead():
     assert _downhill_after(alpha, delay_s=0.47) > 0.0
 
 
+def _free_advance_mm_per_s(delay_s: float, rate_hz: float = 15.0) -> float:
+    """The estimate's speed along the insertion axis (y) on J = -y seen ``delay_s`` late:
+    L_insertion far from the target, nothing touching. Measured from 10 to 60 s, past the
+    warm-up and the filters' settling."""
+    esc = ExtremumSeekingController(EscConfig.paper())
+    lag = round(delay_s * rate_hz)
+    commands, y_m = [], []
+    for k, t_s in enumerate(np.arange(0, 60 * rate_hz + 1) / rate_hz):
+        commands.append(esc.command(t_s))
+        esc.update(t_s, -float(commands[max(0, k - lag)][1]))
+        y_m.append(float(esc.theta_hat[1]))
+    return (y_m[round(60 * rate_hz)] - y_m[round(10 * rate_hz)]) / 50.0 * 1000.0
+
+
+def test_the_free_advance_is_bounded_by_the_dither_and_the_high_pass():
+    """With nothing touching, the paper's ESC advances k b |H| cos(45 deg - phase) / 2, where
+    the high-pass passes 1/sqrt(2) of the 0.7 Hz dither with a 45 deg lead: 0.1375 mm/s with
+    the objective on time, at most 1.1 * 0.5 / (2 sqrt 2) = 0.194 mm/s whatever its delay
+    (the best delay cancels the lead, 0.18 s). So in t seconds it travels at most
+    0.194 (t - 2) mm (docs/results.md, "The one-axis time and the locks' depths")."""
+    assert _free_advance_mm_per_s(0.0) == pytest.approx(0.1375, rel=0.05)
+    delays_s = np.arange(0, 8) / 15.0  # 0 to 0.47 s, a frame at a time
+    speeds = [_free_advance_mm_per_s(d) for d in delays_s]
+    assert max(speeds) <= 0.1945 * 1.03
+    assert 0.1 <= delays_s[int(np.argmax(speeds))] <= 0.27
+
+
 def test_a_clipped_estimate_rests_on_its_bound_and_leaves_it_when_the_slope_turns():
     esc = ExtremumSeekingController(EscConfig.paper())
     lower, upper = np.full(6, -np.inf), np.full(6, np.inf)

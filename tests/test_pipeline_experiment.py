@@ -102,6 +102,21 @@ def test_a_lock_chamfer_rebuilds_the_locks_alone_on_the_same_starts():
     assert all(a.seed == b.seed and a.key != b.key for a, b in lock)
 
 
+def test_a_lock_depth_counts_the_named_locks_in_there_on_the_same_starts():
+    vision = PRESETS["vision"]
+    whole = build_jobs(vision, ["L1", "L3", "00296"], 1, "esc", 900.0)
+    shorter = build_jobs(vision, ["L1", "L3", "00296"], 1, "esc", 900.0,
+                         lock_depths_mm=(("L3", 6.6),))
+    assert all(j.depth_m == pytest.approx(0.0066) for j in shorter if j.object_id == "L3")
+    assert {j.depth_m for j in shorter if j.object_id == "L1"} == {None}
+    assert [j for j in shorter if j.object_id == "00296"] == [
+        j for j in whole if j.object_id == "00296"]
+    locks = [(a, b) for a, b in zip(whole, shorter, strict=True) if a.object_id != "00296"]
+    assert all(a.seed == b.seed and a.key != b.key and a.spec_id != b.spec_id
+               for a, b in locks)  # the run's locks are keyed apart from the whole depth's
+    assert {b.twin_text for _, b in locks} == {"lock_depth_mm=L3:6.6"}
+
+
 def test_random_starts_are_drawn_from_the_seed_within_the_papers_ranges():
     jobs = [TrialJob("random-6dof", "L2", 0.3, "random6dof", i, "esc", 900.0) for i in range(20)]
     thetas = np.array([start_theta(job) for job in jobs])
@@ -274,6 +289,14 @@ def test_paper_results_spot_checks():
         (["smoke", "--max-time-s", "-5"], "--max-time-s must be > 0"),
         (["smoke", "--lock-chamfer-mm", "2"], "--lock-chamfer-mm 2 is too large for L4"),
         (["smoke", "--lock-chamfer-mm", "-1"], "--lock-chamfer-mm must be finite and >= 0"),
+        (["smoke", "--lock-depth-mm", "L4=30"], "--lock-depth-mm L4=30: must be above 1.5 mm "
+                                                "(the judge's tolerance) and at most L4's whole "
+                                                "depth, 20 mm"),
+        (["smoke", "--lock-depth-mm", "L4=1"], "must be above 1.5 mm"),
+        (["smoke", "--lock-depth-mm", "L4=deep"], "'deep' is not a number of millimetres"),
+        (["smoke", "--lock-depth-mm", "L4"], "want LOCK=MM with LOCK one of L1, L2, L3, L4"),
+        (["smoke", "--lock-depth-mm", "L1=10"], "this run does not include L1"),
+        (["smoke", "--lock-depth-mm", "L4=10", "L4=12"], "L4 is named twice"),
         (["smoke", "--ray", "auto"],
          "--ray auto: cannot connect" if RAY_INSTALLED else "'ray' package"),
     ],

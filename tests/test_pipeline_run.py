@@ -150,6 +150,29 @@ def test_the_judge_sees_ground_truth_whatever_the_controller_claims():
     assert judge(obj, (0.02, 0.0498)) == NOT_INSERTED  # full depth, beside the lock
     assert judge(obj, (0.01, 0.0)) == NOT_INSERTED  # on the axis, halfway in
     assert judge(obj, None) is None  # hardware: no ground truth
+    assert judge(obj, (0.006, 0.0), required_depth_m=0.006) == INSERTED  # --lock-depth-mm
+    assert judge(obj, (0.006, 0.0)) == NOT_INSERTED
+
+
+def test_a_required_depth_must_be_positive_and_within_the_object():
+    with pytest.raises(ValueError, match="depth_m must be > 0"):
+        TrialSpec(depth_m=-0.001)
+    with pytest.raises(ValueError, match="deeper than L4 goes"):
+        TrialSpec(depth_m=0.03).required_depth_m(SimpleNamespace(depth_m=0.02, object_id="L4"))
+
+
+def test_a_required_depth_ends_the_trial_there_and_the_judge_agrees():
+    """TrialSpec.depth_m is d of the objective and the judge's full depth alike: L4 aligned,
+    4 of its 20 mm required, is in within a minute and stops there."""
+    from estac.models.catalogue import get_object
+    from estac.pipeline.devices import build_sim_devices
+
+    obj = get_object("L4")
+    spec = TrialSpec(init=InitSpec.parse(["aligned"]), max_time_s=60.0, depth_m=0.004)
+    with build_sim_devices(obj, seed=0) as devices:
+        result = run_trial(devices, obj, spec)
+    assert result.stop_reason == "success" and result.judge == INSERTED
+    assert 4.0 - 1.5 <= result.true_depth_mm < 6.0
 
 
 @pytest.mark.parametrize(
