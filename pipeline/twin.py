@@ -7,6 +7,12 @@ HTTP (``estac.models.gelsight_stream``), and the RealSense as a recording of the
 written by librealsense's own recorder (``estac.models.realsense_bag``). Everything binds to
 one loopback address (``--host``), so twins run side by side.
 
+The cell has a real one's vision errors unless ``--ideal-sensors`` is given, drawn once from
+the world's seed as for a simulated vision start (``estac.models.vision_errors``): the
+recording is rendered through the unit's true lens and depth model and reports the factory
+intrinsics, the hand-eye file holds a simulated checkerboard calibration, the operator's
+click has pixel noise, and the object's tip sits off the TCP offset the pipeline is given.
+
 Once serving it prints one JSON line: ``pipeline_args``, the ``estac-pipeline`` arguments
 that drive these devices with the hardware code (``--robot ur10`` ...), and where each device
 is. It serves until SIGINT or SIGTERM, then writes the world's ground truth to
@@ -42,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from estac.core.frames import ur_pose_to_matrix
 from estac.models.catalogue import InsertionObject
@@ -53,7 +60,12 @@ from estac.pipeline.cli import (
     run_tool,
     tool_parser,
 )
-from estac.pipeline.devices import SimDevices, build_sim_devices
+from estac.pipeline.devices import (
+    SimDevices,
+    add_sensor_arguments,
+    build_sim_devices,
+    twin_sensors,
+)
 from estac.pipeline.trial import INSERTED, judge
 
 log = logging.getLogger(__name__)
@@ -112,12 +124,14 @@ class TwinCell:
     prompt_px: tuple[float, float]
 
     @classmethod
-    def build(cls, obj: InsertionObject, seed: int, folder: Path) -> TwinCell:
+    def build(cls, obj: InsertionObject, seed: int, folder: Path,
+              sensor_errors: bool = True) -> TwinCell:
         """The seeded world of ``build_sim_devices``, its RGB-D frame from the home pose
-        recorded as the RealSense would deliver it, the hand-eye file, the operator's click."""
+        recorded as the RealSense would deliver it, the hand-eye file, the operator's click;
+        with the vision error budget unless ``sensor_errors`` is False."""
         from estac.models.realsense_bag import recording_suffix, write_twin_bag
 
-        devices = build_sim_devices(obj, seed)
+        devices = build_sim_devices(obj, seed, twin_sensors("vision", sensor_errors))
         with devices.camera as camera:
             frame = camera.read()
         recording = write_twin_bag(folder / f"camera{recording_suffix()}", frame.rgb,
@@ -131,6 +145,14 @@ class TwinCell:
     @property
     def world(self) -> Any:
         return self.devices.world
+
+    @property
+    def T_flange_tip(self) -> NDArray:
+        """Where the tip truly sits on the flange: the configured offset the pipeline is
+        given (``TWIN_FLANGE_TO_TIP``), then off by the session's TCP offset error."""
+        T_flange_tcp = ur_pose_to_matrix(np.array(TWIN_FLANGE_TO_TIP))
+        errors = self.devices.errors
+        return T_flange_tcp if errors is None else T_flange_tcp @ errors.T_tcp_tip
 
     def ground_truth(self) -> dict[str, Any]:
         truth = self.world.ground_truth()
@@ -151,7 +173,7 @@ class ServingTwin:
         from estac.models.world_tool import WorldTool
 
         self.cell = cell
-        self.tool = WorldTool(cell.world, ur_pose_to_matrix(np.array(TWIN_FLANGE_TO_TIP)))
+        self.tool = WorldTool(cell.world, cell.T_flange_tip)
         self.controller = URControllerTwin(self.tool, host)
         gel = cell.devices.tactile
 
@@ -227,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = tool_parser("estac-twin", __doc__)
     add_object_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="the world's seed (target pose ...)")
+    add_sensor_arguments(parser, "serve the cell")
     parser.add_argument("--host", default="127.0.0.1",
                         help="the loopback address every device binds to (127.x.y.z)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -279,7 +302,7 @@ def _body(args: argparse.Namespace) -> int:
         else:
             folder = args.work_dir
             folder.mkdir(parents=True, exist_ok=True)
-        cell = TwinCell.build(obj, args.seed, folder)
+        cell = TwinCell.build(obj, args.seed, folder, args.sensor_errors)
         twin = ServingTwin(cell, args.host)
         with twin.running():
             print(json.dumps({
@@ -287,6 +310,7 @@ def _body(args: argparse.Namespace) -> int:
                 "robot_host": args.host, "gelsight": twin.gel_stream.url,
                 "camera_recording": str(cell.camera_recording),
                 "hand_eye": str(cell.hand_eye), "tcp_offset": list(TWIN_FLANGE_TO_TIP),
+                "sensor_errors": cell.devices.errors is not None,
             }), flush=True)
             twin.serve(faults, stop)
             with twin.tool.lock:

@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from estac.core.frames import invert, ur_pose_to_matrix
 from estac.core.recording import read_recording
 from estac.models.catalogue import find_assets_dir, get_object
 from estac.models.collision import collision_geometry
-from estac.pipeline.twin import Fault
+from estac.pipeline.twin import TWIN_FLANGE_TO_TIP, Fault, TwinCell
 
 pytest.importorskip("pyrealsense2", reason="the twin's camera is a librealsense recording")
 pytest.importorskip("rtde_control", reason="the pipeline drives the twin through ur_rtde")
@@ -93,8 +94,9 @@ def _stop(process: subprocess.Popen[str]) -> None:
 def run_scenario(tmp_path: Path, host: str, faults: list[str], run_s: float,
                  *pipeline_extra: str, object_id: str = "L4") -> Scenario:
     truth_path, log_path = tmp_path / "truth.json", tmp_path / "commands.json"
-    twin = _start_twin(host, "--object", object_id, "--ground-truth", str(truth_path),
-                       "--command-log", str(log_path),
+    # the chain's mechanics, so the session's vision error draw does not decide them
+    twin = _start_twin(host, "--object", object_id, "--ideal-sensors",
+                       "--ground-truth", str(truth_path), "--command-log", str(log_path),
                        *[arg for fault in faults for arg in ("--fault", fault)])
     try:
         ready = _read_ready_line(twin)
@@ -253,3 +255,35 @@ def test_the_twin_refuses_bad_input_before_serving(tmp_path) -> None:
         assert done.returncode == 2 and "Traceback" not in done.stderr
         (line,) = done.stderr.strip().splitlines()
         assert line.startswith("estac-twin: error:") and message in line, line
+
+
+def test_the_cell_has_a_real_ones_vision_errors_unless_told_otherwise(tmp_path) -> None:
+    from estac.models.world_tool import WorldTool
+
+    obj = get_object("L4")
+    ideal = TwinCell.build(obj, 3, tmp_path / "ideal", sensor_errors=False)
+    real = TwinCell.build(obj, 3, tmp_path / "real")
+    np.testing.assert_allclose(real.world.T_world_target, ideal.world.T_world_target)
+    T_flange_tcp = ur_pose_to_matrix(np.array(TWIN_FLANGE_TO_TIP))
+    np.testing.assert_allclose(ideal.T_flange_tip, T_flange_tcp)
+
+    def hand_eye(cell: TwinCell) -> np.ndarray:
+        return np.array(json.loads(cell.hand_eye.read_text())["T_tcp_cam"])
+
+    # the file of the ideal cell is the true mount; the real one's a calibration off it
+    T_world_cam = ideal.devices.camera.T_world_cam
+    np.testing.assert_allclose(hand_eye(ideal), invert(ideal.world.tcp_matrix()) @ T_world_cam,
+                               atol=1e-9)
+    hand_eye_off_mm = 1e3 * np.linalg.norm(hand_eye(real)[:3, 3] - hand_eye(ideal)[:3, 3])
+    assert 0.05 < hand_eye_off_mm < 20.0
+    click_off_px = np.hypot(*np.subtract(real.prompt_px, ideal.prompt_px))
+    assert 0.0 < click_off_px < 30.0
+    # the tip sits off the offset the pipeline sets, so the controller reports another TCP
+    tip_off_mm = 1e3 * np.linalg.norm(np.linalg.inv(T_flange_tcp)[:3, :3]
+                                      @ (real.T_flange_tip[:3, 3] - T_flange_tcp[:3, 3]))
+    assert 0.01 < tip_off_mm < 5.0
+    tool = WorldTool(real.world, real.T_flange_tip)
+    tool.set_tcp(np.array(TWIN_FLANGE_TO_TIP))
+    T_tcp_tip = real.devices.errors.T_tcp_tip
+    np.testing.assert_allclose(ur_pose_to_matrix(tool.tcp_pose()),
+                               real.world.tcp_matrix() @ invert(T_tcp_tip), atol=1e-9)
