@@ -44,7 +44,10 @@ from estac.models.parametric import (
 )
 
 FACE_Z = 30.0 * MM  # the lock's front face (keyway mouth) above its base
-DEFAULT_CHAMFER_MM = 0.3  # small bevels on key tips and keyway mouths, as on real locks
+# bevels on key tips and keyway mouths: 0.3 mm as first designed, 0.6 mm as identified on the
+# paper's one-axis protocol and held out on the random one (docs/decisions.md, "The locks'
+# bevel identified")
+DEFAULT_CHAMFER_MM = 0.6
 GEOMETRY_SOURCE = "parametric (estac lock design)"  # every lock's InsertionObject.geometry_source
 CLEARANCE = 0.15 * MM  # key to keyway, per side
 SHANK = 3.0 * MM  # blade length between the face and the head

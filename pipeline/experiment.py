@@ -64,7 +64,7 @@ from estac.models.catalogue import (
     get_object,
     list_objects,
 )
-from estac.models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks as designed
+from estac.models.locks import DEFAULT_CHAMFER_MM as LOCK_CHAMFER_MM  # the locks' default bevel
 from estac.models.locks import GEOMETRY_SOURCE as LOCK_GEOMETRY_SOURCE
 from estac.models.vision_errors import VisionErrorBudget
 from estac.pipeline import paper_results
@@ -643,7 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_twin_argument(parser)
     parser.add_argument("--lock-chamfer-mm", type=float, default=LOCK_CHAMFER_MM, metavar="MM",
                         help="the locks built with this chamfer on key tips and keyway mouths "
-                        f"(default: as designed, {LOCK_CHAMFER_MM:g})")
+                        f"(default: {LOCK_CHAMFER_MM:g}, as identified; docs/simulation.md)")
     parser.add_argument("--lock-depth-mm", nargs="+", default=[], metavar="LOCK=MM",
                         help="count a lock's key in at this travel past the mouth (d of "
                         "L_insertion and the judge's full depth), e.g. L3=6.6; the geometry "

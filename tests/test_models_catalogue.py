@@ -78,7 +78,7 @@ def test_a_chamfer_must_be_smaller_than_the_part(no_meshes, object_id, limit_mm)
 
 @pytest.mark.parametrize("object_id", [*PAPER_IDS, *catalogue.LOCK_IDS])
 def test_the_protocols_chamfers_fit_every_part(object_id):
-    """The paper's 0.707 mm on the assemblies (meshes or stand-ins), 0.3 mm on the locks."""
+    """The paper's 0.707 mm on the assemblies (meshes or stand-ins), the default on the locks."""
     chamfer_mm = locks.DEFAULT_CHAMFER_MM if object_id in catalogue.LOCK_IDS else None
     obj = get_object(object_id, chamfer_mm=chamfer_mm or catalogue.PAPER_CHAMFER_MM)
     assert obj.chamfer_mm < obj.chamfer_limit_mm
@@ -189,10 +189,15 @@ def test_key_bitting_lifts_each_pin_to_its_assembled_height(lock_id):
     for pin in obj.spring_pins:
         tip, axis = np.asarray(pin.tip_m), np.asarray(pin.axis)
         assert 0 < pin.lift_assembled_m < pin.travel_m
-        below = tip + (pin.lift_assembled_m - 5e-5) * axis
-        above = tip + (pin.lift_assembled_m + 5e-5) * axis
-        assert max(k.depth(below[None])[0] for k in key) > 0, "no key material under the pin"
-        assert max(k.depth(above[None])[0] for k in key) <= 0, "key pushes the pin further"
+        # the pin's tip as a small disc about its axis: a point on its axis can lie on the
+        # face two of the key's convex pieces share, where neither holds it strictly
+        side = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        side = 5e-5 * side / np.linalg.norm(side)
+        disc = tip + np.array([side, -side, np.cross(axis, side), -np.cross(axis, side)])
+        below = disc + (pin.lift_assembled_m - 5e-5) * axis
+        above = disc + (pin.lift_assembled_m + 5e-5) * axis
+        assert max(k.depth(below).max() for k in key) > 0, "no key material under the pin"
+        assert max(k.depth(above).max() for k in key) <= 0, "key pushes the pin further"
 
 
 def _top_z(obj, x_m: float) -> float:
@@ -204,7 +209,7 @@ def _top_z(obj, x_m: float) -> float:
     [
         ("L1", "toward", 3.5e-3, 7.5e-3),
         ("L2", "away", 3.5e-3, 7.5e-3),
-        ("L3", "flat", 6e-3, 10e-3),  # beyond the annulus
+        ("L3", "flat", 7e-3, 10e-3),  # beyond the annulus, its pocket and their bevel
         ("L4", "toward", 3.5e-3, 7.5e-3),
     ],
 )

@@ -94,8 +94,9 @@ def test_presets_follow_the_papers_protocols():
 def test_a_lock_chamfer_rebuilds_the_locks_alone_on_the_same_starts():
     vision = PRESETS["vision"]
     designed = build_jobs(vision, ["L1", "00296"], 1, "esc", 900.0)
-    bevelled = build_jobs(vision, ["L1", "00296"], 1, "esc", 900.0, lock_chamfer_mm=0.6)
-    assert {j.chamfer_mm for j in bevelled if j.object_id == "L1"} == {0.6}
+    bevelled = build_jobs(vision, ["L1", "00296"], 1, "esc", 900.0, lock_chamfer_mm=0.3)
+    assert {j.chamfer_mm for j in designed if j.object_id == "L1"} == {LOCK_CHAMFER_MM}
+    assert {j.chamfer_mm for j in bevelled if j.object_id == "L1"} == {0.3}
     assert [j for j in bevelled if j.object_id == "00296"] == [
         j for j in designed if j.object_id == "00296"]
     lock = [(a, b) for a, b in zip(designed, bevelled, strict=True) if a.object_id == "L1"]
