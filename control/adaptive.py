@@ -54,7 +54,11 @@ tests' fake hole 2x drove the tip into the walls to the strain abort (docs/decis
 On a stall it searches as esc-search does (``estac.control.search``), with ``SEARCH``: the
 stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm in that
 time), and the path holds where the tip found no face, which lets it move faster: the
-spiral at 0.5 mm/s, the twist sweep at 1 deg/s. A strain met on the spiral keeps the offset
+spiral at 0.5 mm/s, the twist sweep at 2 deg/s. Its turns lie 1 mm apart, not 0.5: L1's 2.0 mm
+blade meets its 2.3 mm keyway's bevel from up to 1.35 mm across it (0.15 mm of clearance
+and the two 0.6 mm bevels), so a spiral of half the length still passes within reach. Together
+they halve the search's path; either alone bought nothing on the lateral starts
+(docs/decisions.md, "The search's path halved"). A strain met on the spiral keeps the offset
 it reached (``keep_spiral_contact``): there the tip has found the opening's edge, and going
 back to the centre threw the find away (L4, 2.5 mm off: a timeout, 250 s with it). Until
 the tip has engaged, a strain met in the twist sweep is the face's too (``engaged`` goes to
@@ -95,8 +99,8 @@ _ROTATIONS = slice(3, 6)
 
 
 # esc-adaptive's search on a stall: faster than esc-search's, for it holds where no face is felt
-SEARCH = SearchConfig(stall_window_s=10.0, speed_m_s=0.0005,
-                      twist_speed_rad_s=math.radians(1.0), hold_s=2.0, keep_spiral_contact=True)
+SEARCH = SearchConfig(stall_window_s=10.0, speed_m_s=0.0005, pitch_m=0.001,
+                      twist_speed_rad_s=math.radians(2.0), hold_s=2.0, keep_spiral_contact=True)
 
 
 @dataclass(frozen=True)
