@@ -100,7 +100,8 @@ _ROTATIONS = slice(3, 6)
 
 # esc-adaptive's search on a stall: faster than esc-search's, for it holds where no face is felt
 SEARCH = SearchConfig(stall_window_s=10.0, speed_m_s=0.0005, pitch_m=0.001,
-                      twist_speed_rad_s=math.radians(2.0), hold_s=2.0, keep_spiral_contact=True)
+                      twist_speed_rad_s=math.radians(2.0), hold_s=2.0, max_hold_s=5.0,
+                      keep_spiral_contact=True)
 
 
 @dataclass(frozen=True)

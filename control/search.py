@@ -74,13 +74,15 @@ class SearchConfig:
     contact_px: float = 6.0  # strain that ends searching: twice the dead band
     max_travel_m: float = 0.0045  # lateral (x, z) reach from the start: the spiral and 1 mm
     hold_s: float = 0.0  # the path holds this long where no face was felt (0: never holds)
+    max_hold_s: float = 0.0  # ... and on while no strain is felt, up to this long (at or
+    # below hold_s: never on)
     face_margin_m: float = 0.00005  # ... the tip this much deeper than it got on the face
     keep_spiral_contact: bool = False  # a strain met on the spiral keeps the offset reached
 
     def __post_init__(self) -> None:
         for item in fields(self):
             value = getattr(self, item.name)
-            may_be_zero = item.name in ("hold_s", "keep_spiral_contact")
+            may_be_zero = item.name in ("hold_s", "max_hold_s", "keep_spiral_contact")
             if not (math.isfinite(value) and (value > 0.0 or (may_be_zero and value == 0.0))):
                 bound = ">= 0" if may_be_zero else "> 0"
                 raise ValueError(f"SearchConfig.{item.name} must be finite and {bound}, "
@@ -144,6 +146,8 @@ class SpiralSearch:
         self._face_y_m: float | None = None  # the tip's deepest, the last time a strain was felt
         self._pressing = False  # whether the last frame felt a strain
         self._hold_until_s: float | None = None  # the path holds until then (no face was felt)
+        self._hold_longest_s = 0.0  # ... or on, while nothing is felt, until then
+        self._felt_in_hold = False  # a strain was felt since the hold began
         self.searches = 0  # how many stalls have started a search
         self.holds = 0  # how often the path held where no face was felt
 
@@ -183,13 +187,24 @@ class SpiralSearch:
         else:
             if face_missing and self.config.hold_s > 0.0:
                 self._hold_until_s = t_s + self.config.hold_s
+                self._hold_longest_s = t_s + max(self.config.hold_s, self.config.max_hold_s)
+                self._felt_in_hold = False
                 self._face_y_m = None  # held once: a strain felt again re-arms the hold
                 self.holds += 1
-            if self._hold_until_s is None or t_s >= self._hold_until_s:
+            self._felt_in_hold = self._felt_in_hold or strain_px > 0.0
+            if self._hold_until_s is None or not self._holding(t_s):
                 self._hold_until_s = None
                 self._path_s += t_s - self._t_prev_s
             self._t_prev_s = t_s
         return self._along_path()
+
+    def _holding(self, t_s: float) -> bool:
+        """Whether the hold goes on at ``t_s``: until hold_s, then while nothing is felt up to
+        max_hold_s (over the opening the tip meets no face, and the ESC alone engages it at
+        0.1-0.15 mm/s: 2 s gained it 0.28 mm of the 0.3 mm that ends the search)."""
+        if t_s < self._hold_until_s:
+            return True
+        return not self._felt_in_hold and t_s < self._hold_longest_s
 
     def _face_missing(self, strain_px: float, tip_y_m: float, estimate_y_m: float) -> bool:
         """Whether this frame finds no face where one was last felt; tracks the face's depth.

@@ -168,6 +168,23 @@ def test_deeper_than_the_face_with_no_strain_holds_the_path_then_it_goes_on():
     assert search.holds == 1  # ... and holds again only once a face has been felt again
 
 
+def test_a_hold_goes_on_while_nothing_is_felt_up_to_max_hold_s():
+    config = SearchConfig(hold_s=2.0, max_hold_s=5.0)
+    dt = 1 / 15
+    free = SpiralSearch(config)  # over the opening: no strain through the hold
+    t_s, theta = _stall_on_a_face(free, config, dt)
+    path = np.array([free.offset(t_s + k * dt, theta, 0.0, 0.001) for k in range(1, 91)])
+    assert free.holds == 1
+    moved = np.flatnonzero(np.abs(path - path[0]).max(axis=1) > 0)
+    assert moved[0] * dt == pytest.approx(5.0, abs=2 * dt)  # held to max_hold_s, then on
+    felt = SpiralSearch(config)  # a strain in the hold (the face again): ends at hold_s
+    t_s, theta = _stall_on_a_face(felt, config, dt)
+    path = np.array([felt.offset(t_s + k * dt, theta, 3.5 if k == 10 else 0.0, 0.001)
+                     for k in range(1, 91)])
+    moved = np.flatnonzero(np.abs(path - path[0]).max(axis=1) > 0)
+    assert felt.holds == 1 and moved[0] * dt == pytest.approx(2.0, abs=2 * dt)
+
+
 def test_a_strain_felt_drawn_back_from_the_face_is_no_face_and_never_holds():
     # drawn back past the dither's centre, the gel shows a strain too; the next frame is
     # deeper than that, with none, and is no opening
@@ -203,7 +220,8 @@ def test_the_twist_sweep_is_a_triangle_that_ends_at_zero():
 @pytest.mark.parametrize(
     ("name", "value"),
     [("stall_window_s", 0.0), ("progress_m", -1e-4), ("pitch_m", math.nan), ("speed_m_s", 0.0),
-     ("pitch_m", 0.01), ("max_travel_m", 0.003), ("hold_s", -1.0), ("hold_s", math.inf)],
+     ("pitch_m", 0.01), ("max_travel_m", 0.003), ("hold_s", -1.0), ("hold_s", math.inf),
+     ("max_hold_s", -2.0)],
 )  # fmt: skip
 def test_config_validation_names_the_field(name, value):
     with pytest.raises(ValueError, match=name):
