@@ -54,7 +54,9 @@ tests' fake hole 2x drove the tip into the walls to the strain abort (docs/decis
 On a stall it searches as esc-search does (``estac.control.search``), with ``SEARCH``: the
 stall is judged over 10 s, not 20 (with the feed, a tip that is free gains 10 mm in that
 time), and the path holds where the tip found no face, which lets it move faster: the
-spiral at 0.5 mm/s, the twist sweep at 2 deg/s. Its turns lie 1 mm apart, not 0.5: L1's 2.0 mm
+spiral at 0.5 mm/s, the twist sweep at 2 deg/s. A hold in which nothing is felt goes on up to
+5 s (``max_hold_s``): the tip is over the opening, and the ESC alone needs about 2-3 s there to
+gain the 0.3 mm that ends the search. The spiral's turns lie 1 mm apart, not 0.5: L1's 2.0 mm
 blade meets its 2.3 mm keyway's bevel from up to 1.35 mm across it (0.15 mm of clearance
 and the two 0.6 mm bevels), so a spiral of half the length still passes within reach. Together
 they halve the search's path; either alone bought nothing on the lateral starts

@@ -35,7 +35,12 @@ before the ESC's estimate has gained enough to end the search. Held there for ``
 the ESC pushes the tip in; without progress the path goes on, and only a strain felt again
 (the face found again) lets it hold once more, so a face that slopes down into the opening
 costs one hold per touch at most. The holds let the path move faster than the ESC's
-engagement alone allows.
+engagement alone allows. With ``max_hold_s`` a hold in which no strain has been felt goes on,
+until the first strain or ``max_hold_s``: over the opening the tip meets nothing, and the ESC
+alone gains only 0.1-0.15 mm/s there (esc-adaptive's feed is off once the face is felt). A 2 s
+hold over L3's keyway (random start #23) gained the estimate 0.28 mm of the 0.3 mm that ends
+the search, and the path moved on for another 340 s. On a face the insertion dither's next
+bottom shows a strain within its 1.4 s period, so a hold there still ends at ``hold_s``.
 
 The lateral travel is bounded, search and ESC together, to ``max_travel_m`` from the start
 (:meth:`SpiralSearch.estimate_bounds`): a search that has moved the tip onto a face sloping
