@@ -18,7 +18,7 @@ if top != {"estac"}:
 PY
 
 python3.11 -m venv "$work/venv"
-"$work/venv/bin/python" -m pip install -q "$wheel"
+"$work/venv/bin/python" -m pip install -q -c scripts/constraints.txt "$wheel"  # measured versions
 cd "$work"  # nowhere near the checkout
 export MUJOCO_GL=egl
 "$work/venv/bin/python" -c "import estac.control, estac.pipeline.run, estac.core.frames"

@@ -21,6 +21,7 @@ fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first and pinned: the CPU build; an unpinned torch would pull a multi-GB CUDA build.
-.venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[learned,dev,ray,realsense]"
+.venv/bin/python -m pip install -q -c scripts/constraints.txt "torch==2.13.0"
+# the versions the results were measured with (scripts/constraints.txt)
+.venv/bin/python -m pip install -q -c scripts/constraints.txt -e ".[learned,dev,ray,realsense]"
 echo "setup: .venv ready"
