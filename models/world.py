@@ -342,6 +342,28 @@ class SimWorld:
             T_pad_head=self._head_offset(self._state()),
         )
 
+    def offset_admitted(self, depth_m: float, *, step_m: float, tolerance_m: float) -> bool:
+        """Whether the tip's offset from the nearest hole's axis is play of the fit, not a place
+        beside the hole: the held part, resting on the pads, slid straight from the axis to
+        where the tool holds it now never cuts into the world more than ``tolerance_m`` beyond
+        its overlap where it is (checked every ``step_m``). The slide runs at the tip's depth,
+        raised to ``depth_m`` where it went deeper (the axis there may be the seat's floor).
+        For judging only; the state is restored."""
+        truth = self.ground_truth()
+        T_world_opening = truth.T_world_tip @ invert(truth.T_opening_tip)
+        R_world_opening = T_world_opening[:3, :3]
+        offset_world = R_world_opening @ np.array([*truth.T_opening_tip[:2, 3], 0.0])
+        T_end = self.tcp_matrix()
+        T_end[:3, 3] += R_world_opening[:, 2] * max(0.0, truth.insertion_depth_m - depth_m)
+        limit_m = self.penetration_at_m(T_end) + tolerance_m
+        steps = max(1, math.ceil(float(np.linalg.norm(offset_world)) / step_m))
+        for k in range(steps):
+            T_along = T_end.copy()
+            T_along[:3, 3] -= offset_world * (1.0 - k / steps)
+            if self.penetration_at_m(T_along) > limit_m:
+                return False
+        return True
+
     def penetration_at_m(self, T_world_tcp: NDArray) -> float:
         """How deep the held part, resting on the pads with the tool at ``T_world_tcp``, would
         cut into the world (0 when free): for placing simulated starts. The state is restored."""

@@ -74,6 +74,11 @@ class Devices:
         """(depth below the mouth, distance from the hole's axis) of the held tip."""
         return None
 
+    def true_offset_admitted(self, depth_m: float, step_m: float, tolerance_m: float
+                             ) -> bool | None:
+        """Whether the tip's offset from the axis is the fit's play (``SimWorld``'s)."""
+        return None
+
     def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
         return None
 
@@ -139,6 +144,10 @@ class SimDevices(Devices):
     def true_insertion_m(self) -> tuple[float, float] | None:
         truth = self.world.ground_truth()
         return truth.insertion_depth_m, truth.lateral_error_m
+
+    def true_offset_admitted(self, depth_m: float, step_m: float, tolerance_m: float
+                             ) -> bool | None:
+        return self.world.offset_admitted(depth_m, step_m=step_m, tolerance_m=tolerance_m)
 
     def ground_truth_penetration_m(self, tcp_pose: NDArray) -> float | None:
         """How deep the held part would cut into the target with the TCP at ``tcp_pose``."""

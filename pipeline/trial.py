@@ -61,7 +61,13 @@ PENETRATION_TOLERANCE_M = 1e-5
 # up to 7.0 mm short of and 4.9 mm into the opening (280 vision trials, docs/decisions.md)
 VISION_DEPTH_UNCERTAINTY_M = 0.008
 JUDGE_DEPTH_TOLERANCE_M = 0.0015  # ground truth: inserted when this close to full depth ...
-JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on a hole's axis (this hole or a twin: 00346)
+JUDGE_LATERAL_TOLERANCE_M = 0.001  # ... on a hole's axis (this hole or a twin: 00346) ...
+# ... or farther off where the fit's play lets it be (a loose pocket: 00444 has 2 mm of play
+# in six of its eight directions): a slide back to the axis, checked every step, that cuts no
+# deeper into the target than the tip rests now, up to the tolerance (the play survey's
+# interference: 0.1 mm; walls are thicker)
+JUDGE_SLIDE_STEP_M = 5e-5
+JUDGE_SLIDE_TOLERANCE_M = 1e-4
 INSERTED, NOT_INSERTED = "inserted", "not inserted"  # the judge's verdicts
 
 
@@ -375,19 +381,31 @@ def insertion_config(depth_m: float, spec: TrialSpec) -> InsertionConfig:
                            timeout_s=spec.max_time_s)
 
 
+OffsetAdmitted = Callable[[float, float, float], bool | None]  # Devices.true_offset_admitted
+
+
 def judge(
-    obj: InsertionObject, truth: tuple[float, float] | None, required_depth_m: float | None = None
+    obj: InsertionObject,
+    truth: tuple[float, float] | None,
+    required_depth_m: float | None = None,
+    offset_admitted: OffsetAdmitted | None = None,
 ) -> str | None:
     """Ground truth's verdict on the held tip, whatever the controller claims: INSERTED at
     full depth (or ``required_depth_m``, ``TrialSpec.depth_m``) on a hole's axis
-    (``Devices.true_insertion_m``: depth, distance from the axis), NOT_INSERTED otherwise,
-    None without ground truth (hardware)."""
+    (``Devices.true_insertion_m``: depth, distance from the axis), or off it where
+    ``offset_admitted`` (``Devices.true_offset_admitted``) finds the offset to be the fit's
+    play; NOT_INSERTED otherwise, None without ground truth (hardware)."""
     if truth is None:
         return None
     depth_m, lateral_m = truth
     full_m = obj.depth_m if required_depth_m is None else required_depth_m
-    at_depth = depth_m >= full_m - JUDGE_DEPTH_TOLERANCE_M
-    return INSERTED if at_depth and lateral_m <= JUDGE_LATERAL_TOLERANCE_M else NOT_INSERTED
+    if depth_m < full_m - JUDGE_DEPTH_TOLERANCE_M:
+        return NOT_INSERTED
+    if lateral_m <= JUDGE_LATERAL_TOLERANCE_M:
+        return INSERTED
+    in_play = offset_admitted is not None and offset_admitted(
+        full_m, JUDGE_SLIDE_STEP_M, JUDGE_SLIDE_TOLERANCE_M)
+    return INSERTED if in_play else NOT_INSERTED
 
 
 def run_trial(
@@ -426,7 +444,7 @@ def run_trial(
         series = {**series, "true_depth_m": np.asarray(true_depth_m)}
     final_theta = plan.task_frame.theta(devices.arm.tcp_pose())
     truth = devices.true_insertion_m()
-    verdict = judge(obj, truth, spec.required_depth_m(obj))
+    verdict = judge(obj, truth, spec.required_depth_m(obj), devices.true_offset_admitted)
     success = reason.is_success and verdict != NOT_INSERTED
     result = TrialResult(
         object_id=obj.object_id,

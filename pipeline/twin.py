@@ -156,7 +156,8 @@ class TwinCell:
 
     def ground_truth(self) -> dict[str, Any]:
         truth = self.world.ground_truth()
-        verdict = judge(self.obj, (truth.insertion_depth_m, truth.lateral_error_m))
+        verdict = judge(self.obj, (truth.insertion_depth_m, truth.lateral_error_m),
+                        offset_admitted=self.devices.true_offset_admitted)
         return {
             "object": self.obj.object_id, "inserted": verdict == INSERTED,
             "true_depth_m": truth.insertion_depth_m, "lateral_offset_m": truth.lateral_error_m,

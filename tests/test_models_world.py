@@ -281,3 +281,58 @@ def test_ground_truth_measures_from_the_nearest_twin_opening() -> None:
         truth = world.ground_truth()
         assert truth.lateral_error_m == pytest.approx(expected_m, abs=2e-4), lateral_m
         assert truth.insertion_depth_m == pytest.approx(-0.01, abs=5e-4)
+
+
+def pockets(
+    width_m: float, beside_m: float | None = None
+) -> tuple[InsertionObject, SimpleNamespace]:
+    """The square peg in a square pocket ``width_m`` wide (its opening), and, with
+    ``beside_m``, a second pocket as wide that far along x behind a wall (no twin)."""
+    obj, peg = peg_in_hole()
+    floor_z = 0.03 - DEPTH_M
+    centres = [0.0] if beside_m is None else [0.0, beside_m]
+    lo, hi = -BLOCK_M / 2, BLOCK_M / 2 + (beside_m or 0.0)
+    edges = [lo] + [e for c in centres for e in (c - width_m / 2, c + width_m / 2)] + [hi]
+    mid_z = floor_z + DEPTH_M / 2
+    target = [_box([hi - lo, BLOCK_M, floor_z], [(lo + hi) / 2, 0, floor_z / 2])]
+    for a, b in zip(edges[::2], edges[1::2], strict=True):  # walls across x
+        target.append(_box([b - a, BLOCK_M, DEPTH_M], [(a + b) / 2, 0, mid_z]))
+    side = (BLOCK_M - width_m) / 2
+    for c in centres:  # the pockets' walls across y
+        for sign in (-1, 1):
+            target.append(_box([width_m, side, DEPTH_M], [c, sign * (width_m + side) / 2, mid_z]))
+    obj = replace(obj, target_mesh=trimesh.util.concatenate(target))
+    return obj, SimpleNamespace(held=peg.held, target=target)
+
+
+def _offset_admitted(world: SimWorld) -> bool:
+    return world.offset_admitted(DEPTH_M, step_m=5e-5, tolerance_m=1e-4)
+
+
+def test_an_offset_is_admitted_where_the_fit_has_that_play() -> None:
+    """A peg at the bottom of a pocket 4 mm wider than itself, 1.8 mm off the axis, could
+    slide back to it: that offset is play of the fit."""
+    world = SimWorld(*pockets(PEG_M + 0.004))
+    arm = SimArm(world)
+    arm.connect()
+    _push(world, arm, 0.0018)
+    truth = world.ground_truth()
+    assert truth.insertion_depth_m == pytest.approx(DEPTH_M, abs=5e-4)
+    assert truth.lateral_error_m == pytest.approx(0.0018, abs=3e-4)
+    assert _offset_admitted(world)
+
+
+def test_a_pocket_beside_the_hole_is_not_its_play() -> None:
+    """The peg at full depth in a second pocket 11.4 mm along x, behind a 1 mm wall: it got
+    there from above, never by the fit's play, and the slide back to the axis crosses the
+    wall."""
+    world = SimWorld(*pockets(HOLE_M, beside_m=HOLE_M + 0.001))
+    arm = SimArm(world)
+    arm.connect()
+    _push(world, arm, HOLE_M + 0.001)
+    truth = world.ground_truth()
+    assert truth.insertion_depth_m == pytest.approx(DEPTH_M, abs=5e-4)
+    assert truth.lateral_error_m == pytest.approx(HOLE_M + 0.001, abs=3e-4)
+    assert not _offset_admitted(world)
+    _push(world, arm, 0.0)
+    assert world.ground_truth().lateral_error_m < 3e-4 and _offset_admitted(world)

@@ -154,6 +154,29 @@ def test_the_judge_sees_ground_truth_whatever_the_controller_claims():
     assert judge(obj, (0.006, 0.0)) == NOT_INSERTED
 
 
+def test_the_judge_asks_ground_truth_about_an_offset_only_at_full_depth():
+    """Off the axis by more than the tolerance, the tip is in where the fit's play admits the
+    offset (``Devices.true_offset_admitted``), asked at the required depth; short of that
+    depth, or on the axis, it is never asked."""
+    obj = SimpleNamespace(depth_m=0.02)
+    asked = []
+
+    def admitted(answer):
+        def offset_admitted(depth_m, step_m, tolerance_m):
+            asked.append(depth_m)
+            return answer
+        return offset_admitted
+
+    assert judge(obj, (0.02, 0.0016), offset_admitted=admitted(True)) == INSERTED
+    assert judge(obj, (0.02, 0.0016), offset_admitted=admitted(False)) == NOT_INSERTED
+    assert judge(obj, (0.02, 0.0016), offset_admitted=admitted(None)) == NOT_INSERTED
+    assert judge(obj, (0.006, 0.0016), 0.006, admitted(True)) == INSERTED
+    assert asked == [0.02, 0.02, 0.02, 0.006]
+    assert judge(obj, (0.01, 0.0016), offset_admitted=admitted(True)) == NOT_INSERTED
+    assert judge(obj, (0.02, 0.0005), offset_admitted=admitted(False)) == INSERTED
+    assert len(asked) == 4
+
+
 def test_a_required_depth_must_be_positive_and_within_the_object():
     with pytest.raises(ValueError, match="depth_m must be > 0"):
         TrialSpec(depth_m=-0.001)
@@ -192,7 +215,7 @@ def test_the_json_keeps_the_controllers_claim_and_the_judges_verdict_apart(
     monkeypatch.setattr(trial, "_insert", lambda *args: claim)
     devices = SimpleNamespace(
         arm=SimpleNamespace(tcp_pose=lambda: start), tactile=SimpleNamespace(clock_s=lambda: 0.0),
-        true_insertion_m=lambda: truth,
+        true_insertion_m=lambda: truth, true_offset_admitted=lambda *args: False,
     )
     obj = SimpleNamespace(object_id="L4", geometry_source="parametric", depth_m=0.02)
     result = run_trial(devices, obj, TrialSpec(init=InitSpec("aligned"))).to_json()
